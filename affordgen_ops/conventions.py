@@ -1,0 +1,252 @@
+"""Conventions every stage shares: units, frames, categories, keypoint names, tasks, partition keys.
+
+Stages only meet through what is written here, so nothing below is redefined elsewhere.
+
+Units and frames
+----------------
+- Metres, radians, right-handed frames. Quaternions are (w, x, y, z) unless a library forces
+  another order at its boundary; such a boundary says so where it converts.
+- Raw frame: the frame a mesh file arrives in (any unit, any pose).
+- Canonical frame, per category: z up, the object resting on z = 0, its footprint (the x/y extent of
+  its axis-aligned bounding box) centred on the origin, in metres. One direction is fixed per
+  category (``CANONICAL_DIRECTION``). Every canonical mesh keeps its 4x4 ``raw_to_canonical``
+  (a similarity: rotation times uniform scale, plus offset).
+- World frame: the simulator's, z up, the table top at z = 0.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import unicodedata
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Final
+
+# --------------------------------------------------------------------------------------------
+# Categories
+# --------------------------------------------------------------------------------------------
+
+#: Categories a robot manipulates.
+MANIPULATED_CATEGORIES: Final = ("teapot", "mug", "knife", "saw", "handbag", "shoe")
+#: Categories the manipulated object acts upon.
+GOAL_CATEGORIES: Final = ("cup", "mug_rack", "food_block", "shoe_rack")
+CATEGORIES: Final = MANIPULATED_CATEGORIES + GOAL_CATEGORIES
+
+#: The direction fixed per category in its canonical frame (z is always up).
+CANONICAL_DIRECTION: Final[dict[str, str]] = {
+    "teapot": "+x toward the spout, handle at -x",
+    "mug": "+x toward the handle",
+    "knife": "lying flat, long axis x with the blade toward +x, cutting edge toward -y",
+    "saw": "lying flat, long axis x with the blade toward +x, teeth toward -y",
+    "handbag": "+x across the bag's width, handle up",
+    "shoe": "+x toward the toe",
+    "cup": "rotationally symmetric about z, opening up",
+    "mug_rack": "post along z, prong pointing toward +x",
+    "food_block": "long axis x",
+    "shoe_rack": "long axis x, shelves facing -y",
+}
+
+#: Rotations about the canonical z axis that map a category onto itself, in degrees. A rotation
+#: error is measured modulo these. "continuous" means any rotation about z.
+SYMMETRIES_ABOUT_Z: Final[dict[str, tuple[float, ...] | str]] = {
+    "teapot": (0.0,),
+    "mug": (0.0,),
+    "knife": (0.0,),
+    "saw": (0.0,),
+    "handbag": (0.0, 180.0),
+    "shoe": (0.0,),
+    "cup": "continuous",
+    "mug_rack": (0.0,),
+    "food_block": (0.0, 180.0),
+    "shoe_rack": (0.0, 180.0),
+}
+
+
+@dataclass(frozen=True)
+class SizeRange:
+    """Allowed size of a category's canonical bounding-box diagonal, in metres.
+
+    Canonicalisation uses it to decide the metric scale of a mesh that arrives in unknown units;
+    the asset checks use it to flag meshes whose scale came out implausible.
+    """
+
+    min_m: float
+    max_m: float
+
+    @property
+    def nominal_m(self) -> float:
+        return (self.min_m * self.max_m) ** 0.5
+
+    def contains(self, diagonal_m: float, tolerance: float = 0.0) -> bool:
+        return self.min_m * (1 - tolerance) <= diagonal_m <= self.max_m * (1 + tolerance)
+
+
+#: Per-category plausible bounding-box diagonal (metres). Configurable in canonicalisation.
+SIZE_RANGES: Final[dict[str, SizeRange]] = {
+    "teapot": SizeRange(0.15, 0.40),
+    "mug": SizeRange(0.09, 0.22),
+    "knife": SizeRange(0.15, 0.40),
+    "saw": SizeRange(0.25, 0.70),
+    "handbag": SizeRange(0.25, 0.70),
+    "shoe": SizeRange(0.20, 0.40),
+    "cup": SizeRange(0.07, 0.20),
+    "mug_rack": SizeRange(0.15, 0.50),
+    "food_block": SizeRange(0.04, 0.20),
+    "shoe_rack": SizeRange(0.40, 1.20),
+}
+
+# --------------------------------------------------------------------------------------------
+# Keypoints
+# --------------------------------------------------------------------------------------------
+
+#: Named keypoints per category: ground truth on generated meshes, transferred on all others.
+KEYPOINTS: Final[dict[str, tuple[str, ...]]] = {
+    "teapot": ("handle_grip", "spout_tip"),
+    "mug": ("handle_grip", "handle_hole", "pour_lip"),
+    "knife": ("handle_center", "blade_mid", "blade_edge_mid"),
+    "saw": ("handle_center", "blade_mid", "blade_edge_mid"),
+    "handbag": ("handle_grip", "handle_hole"),
+    "shoe": ("heel_grip", "sole_center", "toe_tip"),
+    "cup": ("rim_center",),
+    "mug_rack": ("prong_tip",),
+    "food_block": ("top_center",),
+    "shoe_rack": ("shelf_left", "shelf_right"),
+}
+
+# --------------------------------------------------------------------------------------------
+# Tasks
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PoseRange:
+    """Randomisation range of the manipulated object's initial pose on the table (paper, appendix)."""
+
+    x_extent_m: float
+    y_extent_m: float
+    yaw_min_deg: float
+    yaw_max_deg: float
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything a per-task asset factory needs to know about one task."""
+
+    name: str  #: as the user types it, e.g. "mug-hang"
+    category: str  #: manipulated category
+    goal_category: str
+    affording_point: str  #: keypoint where the gripper grasps
+    function_point: str  #: keypoint that acts on the goal object
+    source_category: str  #: category of the source demonstration (differs for cross-category)
+    source_affording_point: str
+    source_function_point: str
+    pose_range: PoseRange
+    env_id: str  #: ManiSkill3 environment id
+
+    @property
+    def key_prefix(self) -> str:
+        """Asset-key prefix, e.g. ``mug_hang``."""
+        return self.name.replace("-", "_")
+
+
+_TEAPOT_RANGE = PoseRange(0.20, 0.20, 0.0, 180.0)
+_MUG_RANGE = PoseRange(0.10, 0.15, 0.0, 180.0)
+_KNIFE_RANGE = PoseRange(0.20, 0.20, 0.0, 90.0)
+_SHOE_RANGE = PoseRange(0.15, 0.25, 0.0, 120.0)
+
+TASKS: Final[dict[str, TaskSpec]] = {
+    t.name: t
+    for t in (
+        TaskSpec("teapot-pour", "teapot", "cup", "handle_grip", "spout_tip",
+                 "teapot", "handle_grip", "spout_tip", _TEAPOT_RANGE, "AffordGen-TeapotPour-v1"),
+        TaskSpec("mug-hang", "mug", "mug_rack", "handle_grip", "handle_hole",
+                 "mug", "handle_grip", "handle_hole", _MUG_RANGE, "AffordGen-MugHang-v1"),
+        TaskSpec("knife-cut", "knife", "food_block", "handle_center", "blade_edge_mid",
+                 "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-KnifeCut-v1"),
+        TaskSpec("shoe-organize", "shoe", "shoe_rack", "heel_grip", "sole_center",
+                 "shoe", "heel_grip", "sole_center", _SHOE_RANGE, "AffordGen-ShoeOrganize-v1"),
+        TaskSpec("mug-pour", "mug", "cup", "handle_grip", "pour_lip",
+                 "teapot", "handle_grip", "spout_tip", _MUG_RANGE, "AffordGen-MugPour-v1"),
+        TaskSpec("handbag-hang", "handbag", "mug_rack", "handle_grip", "handle_hole",
+                 "mug", "handle_grip", "handle_hole", _MUG_RANGE, "AffordGen-HandbagHang-v1"),
+        TaskSpec("saw-cut", "saw", "food_block", "handle_center", "blade_edge_mid",
+                 "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-SawCut-v1"),
+    )
+}
+
+# --------------------------------------------------------------------------------------------
+# Mesh files and partition keys
+# --------------------------------------------------------------------------------------------
+
+#: Mesh file extensions the library accepts (lower case, without the dot).
+MESH_EXTENSIONS: Final = ("obj", "ply", "stl", "glb", "gltf", "off")
+#: A mesh's sidecar sits beside it with the same stem and this suffix.
+SIDECAR_SUFFIX: Final = ".json"
+
+_SAFE_KEY = re.compile(r"^[a-z0-9_]+$")
+_MAX_SLUG = 64
+
+
+def slugify(text: str) -> str:
+    """Reduce any text to the safe alphabet ``[a-z0-9_]`` (accents folded, the rest to ``_``)."""
+    folded = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode("ascii").lower()
+    slug = re.sub(r"[^a-z0-9]+", "_", folded).strip("_")
+    return slug[:_MAX_SLUG] or "mesh"
+
+
+def mesh_partition_key(relative_path: str) -> str:
+    """Partition key of a mesh from its path relative to its category folder.
+
+    ``mug_003.obj`` -> ``mug_003``; ``mug_003.ply`` -> ``mug_003-ply``; anything whose stem is not
+    already in the safe alphabet, or that sits in a sub-folder, gets a slug plus ``-`` and eight
+    hex digits of the path's hash. ``-`` never occurs in a slug, so two files never share a key.
+    """
+    path = PurePosixPath(relative_path)
+    ext = path.suffix.lower().lstrip(".")
+    stem = path.stem
+    clean = path.parent == PurePosixPath(".") and bool(_SAFE_KEY.match(stem)) and len(stem) <= _MAX_SLUG
+    key = stem if clean else slugify(str(path.with_suffix("")))
+    if ext != "obj":
+        key += f"-{ext}"
+    if not clean:
+        key += "-" + hashlib.sha256(relative_path.encode("utf-8")).hexdigest()[:8]
+    return key
+
+
+def partitions_def_name(category: str) -> str:
+    """Name of the dynamic partitions definition of a category, e.g. ``meshes_mug``."""
+    return f"meshes_{category}"
+
+
+def mesh_split(partition_key: str, unseen_fraction: float = 0.3) -> str:
+    """``"seen"`` or ``"unseen"``: a fixed function of the key, so adding meshes moves none."""
+    bucket = int(hashlib.sha256(partition_key.encode("utf-8")).hexdigest()[:8], 16) / 0xFFFFFFFF
+    return "unseen" if bucket < unseen_fraction else "seen"
+
+
+# --------------------------------------------------------------------------------------------
+# Bundled library layout
+# --------------------------------------------------------------------------------------------
+
+#: The bundled mesh library: ``data/meshes/<category>/<file>`` with sidecars beside the files.
+BUNDLED_MESH_LIBRARY: Final = "data/meshes"
+
+
+def default_source_key(category: str) -> str:
+    """Partition key of a category's designated source mesh in the bundled library (``mug_000``)."""
+    return f"{category}_000"
+
+
+# --------------------------------------------------------------------------------------------
+# Storage layout: large outputs are files under one root, laid out by stage and partition
+# --------------------------------------------------------------------------------------------
+
+
+def stage_dir(storage_root: Path | str, stage: str, scope: str, partition_key: str | None = None) -> Path:
+    """``<root>/<stage>/<scope>[/<partition_key>]``; scope is a category or a task's key prefix.
+
+    e.g. ``storage/canonical_meshes/mug/mug_003`` or ``storage/keypoint_correspondences/mug_hang/mug_003``.
+    """
+    path = Path(storage_root) / stage / scope
+    return path / partition_key if partition_key is not None else path

@@ -1,0 +1,1 @@
+"""Dagster wiring of AffordGen: Definitions, jobs, sensors, schedules and resources."""
