@@ -1,0 +1,1 @@
+"""Demonstration generation: keypoint-constrained replay, planned transitions, simulation checks."""
