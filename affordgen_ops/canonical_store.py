@@ -72,7 +72,9 @@ def canonicalise_entry(
     mesh = load_mesh(entry.path)
     sidecar = read_sidecar_for(entry.path)
     if sidecar is not None and sidecar.category not in (None, entry.category):
-        raise MeshInputError(entry.sidecar, f"sidecar says category {sidecar.category!r}, folder says {entry.category!r}")
+        raise MeshInputError(
+            entry.sidecar, f"sidecar says category {sidecar.category!r}, folder says {entry.category!r}"
+        )
     result, summary = canonicalize_file_for_store(mesh, entry.category, estimator=estimator, size_range=size_range)
     transform = np.asarray(summary["raw_to_canonical"], dtype=float)
     keypoints = {k: transform_points(transform, v[None])[0] for k, v in (sidecar.keypoints if sidecar else {}).items()}

@@ -1,23 +1,33 @@
-"""The code location: ``dagster dev``, ``dagster asset materialize -m pipelines.definitions`` and ``dg`` load ``defs``."""
+"""The code location: ``dagster dev``, ``dagster asset materialize -m pipelines.definitions`` and ``dg`` load it."""
 
 from __future__ import annotations
 
 import dagster as dg
 
-from affordgen_ops.conventions import CATEGORIES
+from affordgen_ops.conventions import CATEGORIES, TASKS
 from assets.canonical_meshes import build_canonical_meshes_asset
+from assets.task_assets import build_task_assets, source_demos, task_partitions
 from pipelines.jobs import build_category_job
 from pipelines.resources import default_executor, default_resources
 from pipelines.schedules import build_regenerate_schedule
 from pipelines.sensors import build_mesh_library_sensor
 
+SOURCE_JOB = "source_demos_job"
+
 
 def build_definitions() -> dg.Definitions:
     assets: list[dg.AssetsDefinition] = [build_canonical_meshes_asset(category) for category in CATEGORIES]
+    assets.append(source_demos)
+    for task in TASKS.values():
+        assets.extend(build_task_assets(task))
     jobs = {category: build_category_job(category, assets) for category in CATEGORIES}
+    source_job = dg.define_asset_job(
+        SOURCE_JOB, selection=dg.AssetSelection.assets(source_demos), partitions_def=task_partitions,
+        description="Record (or import) one task's source: its source mesh, annotated points and demonstrations.",
+    )
     return dg.Definitions(
         assets=assets,
-        jobs=list(jobs.values()),
+        jobs=[*jobs.values(), source_job],
         sensors=[build_mesh_library_sensor(category, job) for category, job in jobs.items()],
         schedules=[build_regenerate_schedule(category, job) for category, job in jobs.items()],
         resources=default_resources(),

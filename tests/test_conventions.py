@@ -56,7 +56,8 @@ def test_split_is_a_fixed_function_of_the_key() -> None:
 
 
 def test_tasks_name_real_keypoints() -> None:
-    assert set(TASKS) == {"teapot-pour", "mug-hang", "knife-cut", "shoe-organize", "mug-pour", "handbag-hang", "saw-cut"}
+    expected = {"teapot-pour", "mug-hang", "knife-cut", "shoe-organize", "mug-pour", "handbag-hang", "saw-cut"}
+    assert set(TASKS) == expected
     for task in TASKS.values():
         assert task.category in CATEGORIES and task.goal_category in CATEGORIES
         assert {task.affording_point, task.function_point} <= set(KEYPOINTS[task.category])

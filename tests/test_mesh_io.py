@@ -60,7 +60,7 @@ BOX = _box()
         ("mesh.txt", lambda p: p.write_text("hello"), "unsupported mesh format"),
     ],
 )
-def test_bad_input_is_one_clear_line(tmp_path: Path, name: str, make, problem: str) -> None:  # noqa: ANN001
+def test_bad_input_is_one_clear_line(tmp_path: Path, name: str, make, problem: str) -> None:
     path = tmp_path / name
     make(path)
     with pytest.raises(MeshInputError) as info:

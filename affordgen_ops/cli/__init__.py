@@ -13,26 +13,30 @@ from collections.abc import Sequence
 
 from affordgen_ops.errors import AffordGenError
 
-#: Command modules, in the order they appear in ``affordgen --help``. A missing one is skipped so
+#: Command name -> module, in the order they appear in ``affordgen --help``. Only the module of the
+#: command being run is imported (some pull in torch or the simulator); a missing one is skipped so
 #: that stages can land one at a time.
-COMMAND_MODULES = (
-    "affordgen_ops.cli.meshes_cmd",
-    "affordgen_ops.cli.canonicalize_cmd",
-    "affordgen_ops.cli.correspond_cmd",
-    "affordgen_ops.cli.demo_cmd",
-    "affordgen_ops.cli.generate_cmd",
-    "pipelines.commands",
-)
+COMMAND_MODULES = {
+    "meshes": "affordgen_ops.cli.meshes_cmd",
+    "canonicalize": "affordgen_ops.cli.canonicalize_cmd",
+    "correspond": "affordgen_ops.cli.correspond_cmd",
+    "demo": "affordgen_ops.cli.demo_cmd",
+    "generate": "affordgen_ops.cli.generate_cmd",
+    "pipeline": "pipelines.commands",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser with ``command``'s sub-parser only, or with every command's when ``command`` is None."""
     parser = argparse.ArgumentParser(prog="affordgen", description="AffordGen: demonstrations on new meshes.")
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
+    for name, module_name in COMMAND_MODULES.items():
+        if command is not None and name != command:
+            continue
         try:
-            module = importlib.import_module(name)
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name == name:
+            if exc.name == module_name:
                 continue
             raise
         module.register(subparsers)
@@ -40,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv and argv[0] in COMMAND_MODULES else None
+    args = build_parser(command).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except AffordGenError as exc:

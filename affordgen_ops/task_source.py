@@ -1,0 +1,94 @@
+"""A task's source: its source mesh in the canonical frame and the annotated affording and function points.
+
+Every later stage of a task starts from this one record (``<storage>/source_demos/<task>/``): the
+correspondence stage carries its two points onto each mesh of the task's category, the generation
+stage replays the source demonstrations recorded next to it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from affordgen_ops.canonical_store import CanonicalMesh, canonicalise_entry, read_canonical
+from affordgen_ops.conventions import TASKS, TaskSpec, default_source_key
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.meshes.catalog import MeshEntry, resolve_key
+from affordgen_ops.storage import write_json_atomic
+
+SOURCE_MESH_DIR = "source_mesh"
+SOURCE_RECORD = "source.json"
+
+
+@dataclass(frozen=True)
+class TaskSource:
+    """The source of one task, as later stages read it."""
+
+    task: TaskSpec
+    canonical: CanonicalMesh
+    affording_point: np.ndarray  #: source canonical frame, metres
+    function_point: np.ndarray
+
+    def keypoints_for_target(self) -> dict[str, np.ndarray]:
+        """The two points under the *target* category's names (they differ for cross-category tasks)."""
+        return {self.task.affording_point: self.affording_point, self.task.function_point: self.function_point}
+
+    def load_mesh(self) -> trimesh.Trimesh:
+        return self.canonical.load_mesh()
+
+
+def task_spec(name: str) -> TaskSpec:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise AffordGenError(f"unknown task {name!r} (expected one of {', '.join(TASKS)})") from None
+
+
+def source_entry(task: TaskSpec, library: Path, source_key: str | None = None) -> MeshEntry:
+    """The library file of a task's source mesh (the source category's designated one by default)."""
+    return resolve_key(library, task.source_category, source_key or default_source_key(task.source_category))
+
+
+def prepare_task_source(task: TaskSpec, entry: MeshEntry, out_dir: Path) -> TaskSource:
+    """Canonicalise the source mesh into ``out_dir`` and record its two annotated points.
+
+    The points come from the source mesh's sidecar (its keypoints, mapped into the canonical frame);
+    a source without them cannot seed a task, which is said in one line naming the file.
+    """
+    out_dir = Path(out_dir)
+    canonicalise_entry(entry, out_dir / SOURCE_MESH_DIR)
+    canonical = read_canonical(out_dir / SOURCE_MESH_DIR)
+    names = (task.source_affording_point, task.source_function_point)
+    missing = [n for n in names if n not in canonical.keypoints]
+    if missing:
+        raise AffordGenError(
+            f"{entry.sidecar.name}: source mesh of {task.name} lacks keypoint(s) {', '.join(missing)} in its sidecar"
+        )
+    write_json_atomic(out_dir / SOURCE_RECORD, {
+        "task": task.name,
+        "source_category": task.source_category,
+        "source_key": entry.key,
+        "source_file": str(entry.path),
+        "affording_point": {"name": names[0], "canonical": canonical.keypoints[names[0]].tolist()},
+        "function_point": {"name": names[1], "canonical": canonical.keypoints[names[1]].tolist()},
+    })
+    return read_task_source(out_dir)
+
+
+def read_task_source(directory: Path) -> TaskSource:
+    """Read what ``prepare_task_source`` wrote; a missing one says which asset to materialise."""
+    directory = Path(directory)
+    record_path = directory / SOURCE_RECORD
+    if not record_path.exists():
+        raise AffordGenError(f"{directory}: no task source here (materialise source_demos for this task first)")
+    record = json.loads(record_path.read_text())
+    return TaskSource(
+        task=task_spec(record["task"]),
+        canonical=read_canonical(directory / SOURCE_MESH_DIR),
+        affording_point=np.asarray(record["affording_point"]["canonical"], dtype=float),
+        function_point=np.asarray(record["function_point"]["canonical"], dtype=float),
+    )
