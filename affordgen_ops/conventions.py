@@ -143,6 +143,11 @@ class TaskSpec:
     source_function_point: str
     pose_range: PoseRange
     env_id: str  #: ManiSkill3 environment id
+    #: Rotation (3x3, row-major) from the source category's canonical frame into the target's, for
+    #: cross-category tasks whose canonical conventions differ: a teapot's handle is at -x and a mug's
+    #: at +x (a half turn about z); a mug's handle is on its side and a handbag's on top (a quarter
+    #: turn about y). The source mesh and its points are turned by it before they are matched.
+    source_alignment: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
     @property
     def key_prefix(self) -> str:
@@ -167,9 +172,11 @@ TASKS: Final[dict[str, TaskSpec]] = {
         TaskSpec("shoe-organize", "shoe", "shoe_rack", "heel_grip", "sole_center",
                  "shoe", "heel_grip", "sole_center", _SHOE_RANGE, "AffordGen-ShoeOrganize-v1"),
         TaskSpec("mug-pour", "mug", "cup", "handle_grip", "pour_lip",
-                 "teapot", "handle_grip", "spout_tip", _MUG_RANGE, "AffordGen-MugPour-v1"),
+                 "teapot", "handle_grip", "spout_tip", _MUG_RANGE, "AffordGen-MugPour-v1",
+                 source_alignment=((-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0))),
         TaskSpec("handbag-hang", "handbag", "mug_rack", "handle_grip", "handle_hole",
-                 "mug", "handle_grip", "handle_hole", _MUG_RANGE, "AffordGen-HandbagHang-v1"),
+                 "mug", "handle_grip", "handle_hole", _MUG_RANGE, "AffordGen-HandbagHang-v1",
+                 source_alignment=((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0))),
         TaskSpec("saw-cut", "saw", "food_block", "handle_center", "blade_edge_mid",
                  "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-SawCut-v1"),
     )

@@ -22,6 +22,8 @@ from affordgen_ops.storage import write_json_atomic
 
 SOURCE_MESH_DIR = "source_mesh"
 SOURCE_RECORD = "source.json"
+#: Recorded (or imported) source demonstrations of the task, one MCAP file each (``affordgen_ops.demos``).
+DEMOS_DIR = "demos"
 
 
 @dataclass(frozen=True)
@@ -33,12 +35,25 @@ class TaskSource:
     affording_point: np.ndarray  #: source canonical frame, metres
     function_point: np.ndarray
 
+    @property
+    def alignment(self) -> np.ndarray:
+        """4x4 turn of the source's canonical frame into the target category's (``TaskSpec.source_alignment``)."""
+        matrix = np.eye(4)
+        matrix[:3, :3] = np.asarray(self.task.source_alignment, dtype=float)
+        return matrix
+
     def keypoints_for_target(self) -> dict[str, np.ndarray]:
-        """The two points under the *target* category's names (they differ for cross-category tasks)."""
-        return {self.task.affording_point: self.affording_point, self.task.function_point: self.function_point}
+        """The two points, aligned to the target category's frame, under the *target* category's names."""
+        turn = self.alignment[:3, :3]
+        return {self.task.affording_point: turn @ self.affording_point,
+                self.task.function_point: turn @ self.function_point}
 
     def load_mesh(self) -> trimesh.Trimesh:
-        return self.canonical.load_mesh()
+        """The source mesh aligned to the target category's canonical frame (as its points are)."""
+        mesh = self.canonical.load_mesh()
+        if not np.allclose(self.alignment, np.eye(4)):
+            mesh.apply_transform(self.alignment)
+        return mesh
 
 
 def task_spec(name: str) -> TaskSpec:
@@ -92,3 +107,8 @@ def read_task_source(directory: Path) -> TaskSource:
         affording_point=np.asarray(record["affording_point"]["canonical"], dtype=float),
         function_point=np.asarray(record["function_point"]["canonical"], dtype=float),
     )
+
+
+def source_demo_paths(directory: Path) -> list[Path]:
+    """The task's recorded source demonstrations (``<directory>/demos/*.mcap``), in name order."""
+    return sorted((Path(directory) / DEMOS_DIR).glob("*.mcap"))
