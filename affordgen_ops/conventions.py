@@ -154,6 +154,15 @@ class TaskSpec:
         """Asset-key prefix, e.g. ``mug_hang``."""
         return self.name.replace("-", "_")
 
+    @property
+    def source_task(self) -> str:
+        """The task whose demonstration seeds this one: itself, or for a cross-category task the
+        in-category task of the source category with the same goal (mug-pour -> teapot-pour)."""
+        if self.source_category == self.category:
+            return self.name
+        return next(t.name for t in TASKS.values()
+                    if t.category == self.source_category and t.goal_category == self.goal_category)
+
 
 _TEAPOT_RANGE = PoseRange(0.20, 0.20, 0.0, 180.0)
 _MUG_RANGE = PoseRange(0.10, 0.15, 0.0, 180.0)

@@ -8,8 +8,10 @@ stage replays the source demonstrations recorded next to it.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -112,3 +114,28 @@ def read_task_source(directory: Path) -> TaskSource:
 def source_demo_paths(directory: Path) -> list[Path]:
     """The task's recorded source demonstrations (``<directory>/demos/*.mcap``), in name order."""
     return sorted((Path(directory) / DEMOS_DIR).glob("*.mcap"))
+
+
+def record_task_demos(source: TaskSource, out_dir: Path, episodes: int, seed: int,
+                      log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Record the source task's expert on the (canonical) source mesh into ``<out_dir>/demos``.
+
+    At least one episode must succeed: a task without a successful source demonstration has nothing
+    to replay. ``episodes = 0`` records nothing (the source mesh and points alone).
+    """
+    if episodes <= 0:
+        return {"num_episodes": 0, "success_rate": 0.0, "source_demo": None}
+    from affordgen_ops.experts import record_source_demos
+
+    log(f"recording {episodes} {source.task.source_task} expert episode(s) on {source.canonical.key}")
+    summary = record_source_demos(
+        source.task.source_task, mesh_path=source.canonical.mesh_path, keypoints=source.canonical.keypoints,
+        episodes=episodes, seed=seed, out_dir=Path(out_dir) / DEMOS_DIR,
+    )
+    if summary["source_demo"] is None:
+        failures = "; ".join(sorted({str(e["failure"]) for e in summary["episodes"]}))
+        raise AffordGenError(
+            f"{source.canonical.key}: the {source.task.source_task} expert failed all {episodes} episode(s) "
+            f"from seed {seed} ({failures}); try another seed or more episodes"
+        )
+    return summary

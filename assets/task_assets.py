@@ -8,6 +8,7 @@ no other task's, and a new mesh recomputes only its own partition.
 """
 
 import json
+from pathlib import Path
 
 import dagster as dg
 
@@ -17,7 +18,14 @@ from affordgen_ops.correspondence import CorrespondenceConfig, correspondence_pn
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.previews import render_views_png
 from affordgen_ops.storage import atomic_directory
-from affordgen_ops.task_source import prepare_task_source, read_task_source, source_entry, task_spec
+from affordgen_ops.task_source import (
+    DEMOS_DIR,
+    prepare_task_source,
+    read_task_source,
+    record_task_demos,
+    source_entry,
+    task_spec,
+)
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
 from pipelines.partitions import mesh_partitions
@@ -29,16 +37,23 @@ task_partitions = dg.StaticPartitionsDefinition(list(TASKS))
 
 
 class SourceDemosConfig(dg.Config):
-    """Which library mesh is the task's source (its category's designated one when empty)."""
+    """Which library mesh is the task's source, and how many expert episodes to record on it.
+
+    ``episodes = 0`` (the default) prepares the source mesh and points only, without the simulator;
+    ``episodes >= 1`` records the expert on it (a cross-category task records its source task's
+    expert: mug-pour replays a teapot-pour demonstration, as in the paper).
+    """
 
     source_key: str = ""
+    episodes: int = 0
+    seed: int = 0
 
 
 @dg.asset(
     key=SOURCE_STAGE,
     partitions_def=task_partitions,
     group_name="sources",
-    code_version="1",
+    code_version="2",
     description="Each task's source: its source mesh in canonical pose, the annotated affording and function "
     "points, and the recorded source demonstrations. Files under <storage>/source_demos/<task>/.",
 )
@@ -46,12 +61,17 @@ def source_demos(
     context: dg.AssetExecutionContext, config: SourceDemosConfig, mesh_library: MeshLibrary, storage: StorageRoot
 ) -> dg.MaterializeResult:
     task = task_spec(context.partition_key)
+    out_dir = storage.stage_dir(SOURCE_STAGE, task.name)
     try:
         entry = source_entry(task, mesh_library.path, config.source_key or None)
-        source = prepare_task_source(task, entry, storage.stage_dir(SOURCE_STAGE, task.name))
+        with atomic_directory(out_dir) as tmp:  # the whole source, or nothing (the previous one stays)
+            prepared = prepare_task_source(task, entry, tmp)
+            recorded = record_task_demos(prepared, tmp, config.episodes, config.seed, context.log.info)
+        source = read_task_source(out_dir)
     except AffordGenError as exc:
         context.log.error(str(exc))
         raise dg.Failure(description=str(exc), allow_retries=False) from None
+    demo_name = Path(recorded["source_demo"]).name if recorded.get("source_demo") else None
     png = render_views_png(source.load_mesh(), source.keypoints_for_target(), title=f"{task.name} source")
     return dg.MaterializeResult(
         metadata={
@@ -61,6 +81,10 @@ def source_demos(
             "affording_point": dg.MetadataValue.json(source.affording_point.tolist()),
             "function_point": dg.MetadataValue.json(source.function_point.tolist()),
             "preview": png_markdown(png, f"{task.name} source"),
+            "source_task": task.source_task,
+            "episodes": recorded.get("num_episodes", 0),
+            "expert_success_rate": float(recorded.get("success_rate", 0.0)),
+            "source_demo": dg.MetadataValue.path(str(out_dir / DEMOS_DIR / demo_name) if demo_name else "none"),
         },
         data_version=dg.DataVersion(source.canonical.summary["content_hash"][:16]),
     )
@@ -78,6 +102,25 @@ class CorrespondenceRunConfig(dg.Config):
     def to_library(self) -> CorrespondenceConfig:
         return CorrespondenceConfig(backend=self.backend, layer=self.layer, n_views=self.n_views,
                                     m_neighbours=self.m_neighbours, image_size=self.image_size)
+
+
+#: Camera elevations used when a keypoint lies where the default rig cannot see it (a shoe's sole).
+ELEVATIONS_WITH_BELOW = (20.0, 50.0, -40.0)
+
+
+def _transfer_with_views_from_below(context, source_mesh, source_keypoints, target_mesh, config, raw_to_canonical):
+    """The transfer with the measured default rig; a keypoint no default camera sees (the underside of a
+    sole) gets a rig that also looks from below, rather than failing the partition."""
+    try:
+        return transfer_keypoints(source_mesh, source_keypoints, target_mesh, config,
+                                  target_raw_to_canonical=raw_to_canonical)
+    except AffordGenError as exc:
+        if "no source neighbour is visible" not in str(exc):
+            raise
+        context.log.info(f"{exc}; retrying with cameras below the object too")
+        return transfer_keypoints(source_mesh, source_keypoints, target_mesh,
+                                  config.replace(elevations_deg=ELEVATIONS_WITH_BELOW),
+                                  target_raw_to_canonical=raw_to_canonical)
 
 
 def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
@@ -101,8 +144,10 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
             source = read_task_source(storage.stage_dir(SOURCE_STAGE, task.name))
             target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
             target_mesh = target.load_mesh()
-            result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
-                                        config.to_library(), target_raw_to_canonical=target.raw_to_canonical)
+            result = _transfer_with_views_from_below(
+                context, source.load_mesh(), source.keypoints_for_target(), target_mesh, config.to_library(),
+                target.raw_to_canonical,
+            )
         except AffordGenError as exc:
             context.log.error(str(exc))
             raise dg.Failure(description=str(exc), allow_retries=False) from None

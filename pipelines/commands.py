@@ -113,10 +113,13 @@ def _failure_line(result: dg.ExecuteInProcessResult) -> str:
 
 
 def _execute(job: dg.JobDefinition, partition: str, instance: dg.DagsterInstance, selection: list[dg.AssetKey],
-             label: str, summary: RunSummary, log_level: str) -> None:
+             label: str, summary: RunSummary, log_level: str, ops_config: dict | None = None) -> None:
+    run_config: dict = {"loggers": {"console": {"config": {"log_level": log_level}}}}
+    if ops_config:
+        run_config["ops"] = ops_config
     result = job.execute_in_process(
         partition_key=partition, instance=instance, asset_selection=selection, raise_on_error=False,
-        run_config={"loggers": {"console": {"config": {"log_level": log_level}}}},
+        run_config=run_config,
     )
     if result.success:
         summary.succeeded.append(label)
@@ -125,11 +128,12 @@ def _execute(job: dg.JobDefinition, partition: str, instance: dg.DagsterInstance
 
 
 def run_pipeline(categories: list[str], tasks: list[str] | None = None, force: bool = False,
-                 progress: bool = True, log_level: str = "WARNING") -> RunSummary:
+                 progress: bool = True, log_level: str = "CRITICAL", source_episodes: int = 0) -> RunSummary:
     """Materialise each task's source, then every mesh partition of each category, skipping fresh ones.
 
     ``tasks`` limits the per-task stages (default: every task whose category is among ``categories``).
-    Every event still goes to the instance (and the UI); ``log_level`` only filters the console.
+    Every event still goes to the instance (and the UI); ``log_level`` only filters the console, where
+    by default only the closing summary speaks (a failed partition is one line there, no traceback).
     """
     ensure_dagster_home()
     import dagster as dg
@@ -167,7 +171,8 @@ def run_pipeline(categories: list[str], tasks: list[str] | None = None, force: b
         if not force and all(freshness.is_up_to_date(k, key, digest) for k in asset_keys):
             summary.skipped.append(label)
             continue
-        _execute(job, key, instance, asset_keys, label, summary, log_level)
+        ops_config = {"source_demos": {"config": {"episodes": source_episodes}}} if category is None else None
+        _execute(job, key, instance, asset_keys, label, summary, log_level, ops_config)
     return summary
 
 
@@ -186,7 +191,7 @@ def _cmd_sync(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     start = time.monotonic()
     summary = run_pipeline(args.category, tasks=args.task, force=args.force, progress=not args.no_progress,
-                           log_level="INFO" if args.verbose else "WARNING")
+                           log_level="INFO" if args.verbose else "CRITICAL", source_episodes=args.source_episodes)
     elapsed = time.monotonic() - start
     print(
         f"materialised {len(summary.succeeded)}, up to date {len(summary.skipped)}, "
@@ -212,5 +217,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="limit the per-task stages to these tasks (default: every task of the categories)")
     run.add_argument("--force", action="store_true", help="re-run partitions that are up to date")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--source-episodes", type=int, default=0,
+                     help="expert episodes to record per task source (0: source mesh and points only)")
     run.add_argument("--verbose", action="store_true", help="print the runs' INFO logs too")
     run.set_defaults(func=_cmd_run)

@@ -1,0 +1,448 @@
+"""Collision-aware motion planning for the scripted experts, on mplib (screw motions, joint lines, RRTConnect).
+
+Every move asks for a target pose of the Panda's TCP (``panda_hand_tcp``: z toward the fingertips,
+y the fingers' closing axis) and tries, in order: a screw motion (a straight Cartesian interpolation,
+deterministic), a straight line in joint space to a deterministic IK solution, and RRTConnect to that
+solution. The scene's fixed geometry (table top, goal object, objects not in hand) is a collision point
+cloud; a grasped object is attached to the hand for checking. Paths are time-parameterised by TOPP-RA
+at the control rate and executed through ``Runner``, which steps the environment and reports every step.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.sim.scene import actor_matrix, matrix_to_pq
+
+GRIPPER_OPEN = 1.0
+GRIPPER_CLOSED = -1.0
+#: How much of the Panda's joint velocity and acceleration limits the expert uses.
+VEL_SCALE = 0.55
+ACC_SCALE = 0.55
+
+
+class PlanningError(AffordGenError):
+    """No collision-free motion to a target: the expert's episode fails with this reason."""
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    vel_scale: float = VEL_SCALE
+    acc_scale: float = ACC_SCALE
+    ik_attempts: int = 24  #: IK restarts (seeded) when the current configuration does not converge
+    joint_step_rad: float = 0.02  #: resolution of collision checks along a joint-space line
+    rrt_time_s: float = 2.0
+    rrt_iterations: int = 1500  #: of the seeded RRT-Connect tried before OMPL's
+    point_radius_m: float = 0.004  #: collision radius of every obstacle point
+
+
+DEFAULT_PLANNING = PlanningConfig()
+
+
+def pose7(matrix: np.ndarray) -> np.ndarray:
+    """[x, y, z, qw, qx, qy, qz] of a 4x4 (mplib's pose layout)."""
+    p, q = matrix_to_pq(matrix)
+    return np.concatenate([p, q])
+
+
+def surface_points(mesh: trimesh.Trimesh, transform: np.ndarray, spacing: float = 0.008, seed: int = 0) -> np.ndarray:
+    """Points covering a mesh's surface (about one per ``spacing`` squared), in the world."""
+    count = int(np.clip(mesh.area / spacing**2, 64, 6000))
+    points, _ = trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def collision_meshes(actor) -> list[trimesh.Trimesh]:
+    """An actor's collision shapes as meshes in its own frame.
+
+    ManiSkill's ``get_component_meshes`` builds cylinders along z, but PhysX's lie along their local x;
+    this one builds each shape where PhysX has it.
+    """
+    import sapien.physx as physx
+
+    from affordgen_ops.sim.scene import pose_matrix
+
+    body = actor._objs[0].find_component_by_type(physx.PhysxRigidBaseComponent)
+    x_from_z = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
+    out = []
+    for shape in body.collision_shapes:
+        if isinstance(shape, physx.PhysxCollisionShapeBox):
+            mesh = trimesh.creation.box(extents=2 * np.asarray(shape.half_size))
+        elif isinstance(shape, physx.PhysxCollisionShapeCylinder):
+            mesh = trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.half_length)
+            mesh.apply_transform(x_from_z)
+        elif isinstance(shape, physx.PhysxCollisionShapeSphere):
+            mesh = trimesh.creation.icosphere(radius=shape.radius)
+        elif isinstance(shape, physx.PhysxCollisionShapeConvexMesh):
+            mesh = trimesh.Trimesh(np.asarray(shape.get_vertices()) * np.asarray(shape.scale), shape.get_triangles())
+        else:
+            continue
+        local = shape.get_local_pose()
+        mesh.apply_transform(pose_matrix(local.p, local.q))
+        out.append(mesh)
+    return out
+
+
+def actor_points(actor, spacing: float = 0.008) -> np.ndarray:
+    """Surface points of a ManiSkill actor's collision shapes, in the world."""
+    meshes = collision_meshes(actor)
+    if not meshes:
+        return np.zeros((0, 3))
+    return surface_points(trimesh.util.concatenate(meshes), actor_matrix(actor), spacing)
+
+
+def table_points(x_range=(-0.55, 0.45), y_range=(-0.6, 0.6), z: float = -0.006, spacing: float = 0.02) -> np.ndarray:
+    xs = np.arange(x_range[0], x_range[1] + 1e-9, spacing)
+    ys = np.arange(y_range[0], y_range[1] + 1e-9, spacing)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    return np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)
+
+
+class ArmPlanner:
+    """mplib's planner for the environment's Panda, placed at the robot's base."""
+
+    def __init__(self, env, config: PlanningConfig = DEFAULT_PLANNING) -> None:
+        import mplib
+
+        self.env = env.unwrapped
+        self.config = config
+        agent = self.env.agent
+        robot = agent.robot
+        self.planner = mplib.Planner(
+            urdf=agent.urdf_path,
+            srdf=agent.urdf_path.replace(".urdf", ".srdf"),
+            user_link_names=[link.get_name() for link in robot.get_links()],
+            user_joint_names=[joint.get_name() for joint in robot.get_active_joints()],
+            move_group="panda_hand_tcp",
+        )
+        self.planner.set_base_pose(pose7(actor_matrix(robot)))
+        self._vel = np.asarray(self.planner.joint_vel_limits, dtype=float) * config.vel_scale
+        self._acc = np.asarray(self.planner.joint_acc_limits, dtype=float) * config.acc_scale
+        self.set_speed(1.0)
+        self.arm_idx = np.asarray(self.planner.move_group_joint_indices)
+        self.limits = np.asarray(self.planner.joint_limits)[self.arm_idx]
+        self.rng = np.random.RandomState(0)
+        self.obstacles = np.zeros((0, 3))
+        self._tree = None
+        self.attached = False
+        self.log: list[tuple[str, int, float]] = []  #: (method, steps, largest joint change) per planned move
+        self.last_method = ""
+
+    def set_speed(self, scale: float) -> None:
+        """Scale the joint velocity and acceleration limits (slower while carrying: less slip)."""
+        self.planner.joint_vel_limits = self._vel * scale
+        self.planner.joint_acc_limits = self._acc * scale
+
+    # ------------------------------------------------------------------ world
+    def current_qpos(self) -> np.ndarray:
+        return self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+
+    def set_obstacles(self, points: np.ndarray) -> None:
+        from scipy.spatial import cKDTree
+
+        self.obstacles = np.asarray(points, dtype=float).reshape(-1, 3)
+        self._tree = cKDTree(self.obstacles) if len(self.obstacles) else None
+        if len(self.obstacles):
+            self.planner.update_point_cloud(self.obstacles, radius=self.config.point_radius_m)
+
+    def attach(self, hulls: list[trimesh.Trimesh], tcp_to_object: np.ndarray) -> None:
+        """Check the grasped object (its convex hulls) against the obstacle points from now on.
+
+        mplib 0.1.1 does not test an attached body against its point cloud (probed: a box or sphere
+        attached inside the cloud reports no collision), so the hulls are tested here: an obstacle point
+        inside any hull, grown by the point radius, is a collision.
+        """
+        self._hull_planes = []
+        for hull in hulls:
+            normals = np.asarray(hull.face_normals, dtype=float)
+            offsets = np.einsum("ij,ij->i", normals, np.asarray(hull.triangles_center, dtype=float))
+            self._hull_planes.append((normals, offsets))
+        all_vertices = np.vstack([h.vertices for h in hulls])
+        self._attached_center = all_vertices.mean(axis=0)
+        self._attached_radius = float(np.linalg.norm(all_vertices - self._attached_center, axis=1).max())
+        self._tcp_to_object = np.asarray(tcp_to_object, dtype=float)
+        self.attached = True
+
+    def detach(self) -> None:
+        self.attached = False
+
+    def attached_collides(self, arm_q: np.ndarray) -> bool:
+        if not self.attached or self._tree is None:
+            return False
+        obj = self.fk(arm_q) @ self._tcp_to_object
+        center = obj[:3, :3] @ self._attached_center + obj[:3, 3]
+        near = self._tree.query_ball_point(center, self._attached_radius + self.config.point_radius_m)
+        if not near:
+            return False
+        local = (self.obstacles[near] - obj[:3, 3]) @ obj[:3, :3]
+        margin = self.config.point_radius_m
+        return any(bool(np.any(np.all(local @ n.T - d <= margin, axis=1))) for n, d in self._hull_planes)
+
+    # ------------------------------------------------------------------ kinematics
+    def fk(self, qpos: np.ndarray) -> np.ndarray:
+        """World pose of the TCP at ``qpos`` (full 9-vector or 7 arm joints)."""
+        from affordgen_ops.sim.scene import pose_matrix
+
+        q = self.planner.pad_qpos(np.array(qpos, dtype=float))
+        model = self.planner.pinocchio_model
+        model.compute_forward_kinematics(q)
+        local = np.asarray(model.get_link_pose(self.planner.move_group_link_id))
+        base = actor_matrix(self.env.agent.robot)
+        return base @ pose_matrix(local[:3], local[3:])
+
+    def _in_collision(self, arm_q: np.ndarray, use_env: bool) -> bool:
+        world = self.planner.planning_world
+        world.set_use_point_cloud(use_env and len(self.obstacles) > 0)
+        world.set_use_attach(False)
+        world.set_qpos_all(arm_q)
+        if world.collide():
+            return True
+        return use_env and self.attached_collides(arm_q)
+
+    def ik(self, target: np.ndarray, seed_qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
+        """A collision-free IK solution near ``seed_qpos`` (then near seeded random starts), or None."""
+        goal = self.planner.transform_goal_to_wrt_base(pose7(target))
+        model = self.planner.pinocchio_model
+        idx = self.planner.move_group_link_id
+        start = self.planner.pad_qpos(np.array(seed_qpos, dtype=float))
+        best: tuple[float, np.ndarray] | None = None
+        # restarts drawn from a generator seeded by the target: the same question gets the same answer
+        rng = np.random.RandomState(int(abs(hash(tuple(np.round(pose7(target), 3)))) % (2**31)))
+        starts = [start] + [self._random_start(start, rng) for _ in range(self.config.ik_attempts)]
+        for q0 in starts:
+            q, ok, _ = model.compute_IK_CLIK(idx, goal, q0)
+            q = np.asarray(q, dtype=float)
+            arm = q[self.arm_idx]
+            if not ok or np.any(arm < self.limits[:, 0] - 1e-4) or np.any(arm > self.limits[:, 1] + 1e-4):
+                continue
+            if self._in_collision(arm, use_env):
+                continue
+            cost = float(np.abs(arm - start[self.arm_idx]).max())
+            if best is None or cost < best[0]:
+                best = (cost, q)
+            if q0 is start:
+                break
+        return None if best is None else best[1]
+
+    def _random_start(self, start: np.ndarray, rng: np.random.RandomState) -> np.ndarray:
+        q = start.copy()
+        lo, hi = self.limits[:, 0], self.limits[:, 1]
+        q[self.arm_idx] = lo + rng.uniform(size=len(lo)) * (hi - lo)
+        return q
+
+    # ------------------------------------------------------------------ planning
+    def _timed(self, arm_path: np.ndarray) -> np.ndarray:
+        if len(arm_path) < 2 or np.abs(arm_path[-1] - arm_path[0]).max() < 1e-5:
+            return np.asarray(arm_path[-1:], dtype=float)
+        keep = [0] + [i for i in range(1, len(arm_path)) if np.abs(arm_path[i] - arm_path[i - 1]).max() > 1e-6]
+        arm_path = arm_path[keep]
+        if len(arm_path) < 2:
+            return arm_path
+        _, positions, *_ = self.planner.TOPP(arm_path, self.env.control_timestep)
+        return np.vstack([positions, arm_path[-1:]])
+
+    def screw(self, target: np.ndarray, qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
+        result = self.planner.plan_screw(
+            pose7(target),
+            np.array(qpos, dtype=float),
+            qpos_step=0.05,
+            time_step=self.env.control_timestep,
+            use_point_cloud=use_env and len(self.obstacles) > 0,
+            use_attach=False,
+        )
+        if result["status"] != "Success":
+            return None
+        path = np.asarray(result["position"], dtype=float)
+        if use_env and self.attached and any(self.attached_collides(q) for q in path[::2]):
+            return None
+        reached = self.fk(path[-1])
+        if np.linalg.norm(reached[:3, 3] - target[:3, 3]) > 0.005:
+            return None
+        return path
+
+    def joint_line(self, goal_q: np.ndarray, qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
+        a = np.asarray(qpos, dtype=float)[self.arm_idx]
+        b = np.asarray(goal_q, dtype=float)[self.arm_idx]
+        steps = max(2, int(np.ceil(np.abs(b - a).max() / self.config.joint_step_rad)) + 1)
+        line = np.linspace(a, b, steps)
+        if any(self._in_collision(q, use_env) for q in line[1:]):
+            return None
+        return self._timed(line)
+
+    def seeded_rrt(self, goal_q: np.ndarray, qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
+        """RRT-Connect in joint space with this planner's seeded generator and mplib's collision checks.
+
+        Deterministic for a given seed, unlike OMPL's (whose seed mplib does not expose); then shortcut.
+        """
+        a = np.asarray(qpos, dtype=float)[self.arm_idx]
+        b = np.asarray(goal_q, dtype=float)[self.arm_idx]
+        step = 0.15
+        lo, hi = self.limits[:, 0], self.limits[:, 1]
+
+        def free(q0: np.ndarray, q1: np.ndarray) -> bool:
+            n = max(1, int(np.ceil(np.abs(q1 - q0).max() / self.config.joint_step_rad)))
+            return not any(self._in_collision(q0 + (q1 - q0) * k / n, use_env) for k in range(1, n + 1))
+
+        trees = [([a], [-1]), ([b], [-1])]
+        for it in range(self.config.rrt_iterations):
+            sample = lo + self.rng.uniform(size=len(lo)) * (hi - lo) if it % 5 else (b if it % 2 == 0 else a)
+            grow, other = trees[it % 2], trees[(it + 1) % 2]
+            near = int(np.argmin([np.abs(n - sample).max() for n in grow[0]]))
+            direction = sample - grow[0][near]
+            dist = np.abs(direction).max()
+            new = sample if dist <= step else grow[0][near] + direction * (step / dist)
+            if not free(grow[0][near], new):
+                continue
+            grow[0].append(new)
+            grow[1].append(near)
+            # connect the other tree toward the new node greedily
+            j = int(np.argmin([np.abs(n - new).max() for n in other[0]]))
+            while True:
+                d = new - other[0][j]
+                dist = np.abs(d).max()
+                nxt = new if dist <= step else other[0][j] + d * (step / dist)
+                if not free(other[0][j], nxt):
+                    break
+                other[0].append(nxt)
+                other[1].append(j)
+                j = len(other[0]) - 1
+                if dist <= step:
+                    first, second = (grow, other) if it % 2 == 0 else (other, grow)
+                    i_first = len(first[0]) - 1 if first is grow else j
+                    i_second = j if second is other else len(second[0]) - 1
+                    path = self._tree_path(first, i_first)[::-1] + self._tree_path(second, i_second)[1:]
+                    return self._timed(self._shortcut(np.array(path), free))
+        return None
+
+    @staticmethod
+    def _tree_path(tree, i: int) -> list[np.ndarray]:
+        nodes, parents = tree
+        out = []
+        while i != -1:
+            out.append(nodes[i])
+            i = parents[i]
+        return out
+
+    def _shortcut(self, path: np.ndarray, free, rounds: int = 60) -> np.ndarray:
+        path = list(path)
+        for _ in range(rounds):
+            if len(path) <= 2:
+                break
+            i, j = sorted(self.rng.choice(len(path), 2, replace=False))
+            if j - i > 1 and free(path[i], path[j]):
+                path = path[: i + 1] + path[j:]
+        dense = [path[0]]
+        for q0, q1 in itertools.pairwise(path):
+            n = max(1, int(np.ceil(np.abs(q1 - q0).max() / 0.05)))
+            dense += [q0 + (q1 - q0) * k / n for k in range(1, n + 1)]
+        return np.array(dense)
+
+    def rrt(self, goal_q: np.ndarray, qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
+        result = self.planner.plan_qpos_to_qpos(
+            [np.asarray(goal_q, dtype=float)],
+            np.array(qpos, dtype=float),
+            time_step=self.env.control_timestep,
+            planning_time=self.config.rrt_time_s,
+            use_point_cloud=use_env and len(self.obstacles) > 0,
+            use_attach=False,
+        )
+        if result["status"] != "Success":
+            return None
+        path = np.asarray(result["position"], dtype=float)
+        if use_env and self.attached and any(self.attached_collides(q) for q in path[::2]):
+            return None
+        return path
+
+    def plan(
+        self,
+        target: np.ndarray,
+        qpos: np.ndarray | None = None,
+        use_env: bool = True,
+        methods: tuple[str, ...] = ("screw", "line", "rrt"),
+    ) -> np.ndarray:
+        """Arm joint path (N, 7) at the control rate from ``qpos`` to the TCP pose ``target``."""
+        qpos = self.current_qpos() if qpos is None else np.asarray(qpos, dtype=float)
+        path = self._plan(target, qpos, use_env, methods)
+        self.log.append((self.last_method, len(path), float(np.abs(path[-1] - qpos[self.arm_idx]).max())))
+        return path
+
+    def _plan(self, target: np.ndarray, qpos: np.ndarray, use_env: bool, methods: tuple[str, ...]) -> np.ndarray:
+        self.last_method = "screw"
+        if "screw" in methods:
+            path = self.screw(target, qpos, use_env)
+            if path is not None:
+                return path
+        goal_q = None
+        if "line" in methods or "rrt" in methods:
+            goal_q = self.ik(target, qpos, use_env)
+            if goal_q is None:
+                raise PlanningError(f"no collision-free IK for TCP at {np.round(target[:3, 3], 3).tolist()}")
+        self.last_method = "line"
+        if "line" in methods:
+            path = self.joint_line(goal_q, qpos, use_env)
+            if path is not None:
+                return path
+        self.last_method = "seeded_rrt"
+        if "rrt" in methods:
+            path = self.seeded_rrt(goal_q, qpos, use_env)
+            if path is not None:
+                return path
+        self.last_method = "rrt"
+        if "rrt" in methods:
+            path = self.rrt(goal_q, qpos, use_env)
+            if path is not None:
+                return path
+        raise PlanningError(
+            f"no collision-free path ({'/'.join(methods)}) to TCP at {np.round(target[:3, 3], 3).tolist()}"
+        )
+
+
+@dataclass
+class StepRecord:
+    """What ``Runner`` reports after each control step."""
+
+    step: int
+    action: np.ndarray
+    info: dict
+
+
+class Runner:
+    """Steps the environment along planned paths; ``on_step(env, action)`` sees every step (the recorder)."""
+
+    def __init__(self, env, on_step: Callable[[object, np.ndarray], None] | None = None, max_steps: int = 1500) -> None:
+        self.env = env
+        self.on_step = on_step
+        self.gripper = GRIPPER_OPEN
+        self.steps = 0
+        self.max_steps = max_steps
+        self.last_target = env.unwrapped.agent.robot.get_qpos()[0, :7].cpu().numpy()
+
+    def _step(self, arm_q: np.ndarray) -> None:
+        if self.steps >= self.max_steps:
+            raise PlanningError(f"episode exceeded {self.max_steps} control steps")
+        action = np.concatenate([np.asarray(arm_q, dtype=np.float32)[:7], [np.float32(self.gripper)]])
+        if self.on_step is not None:
+            self.on_step(self.env, action)
+        self.env.step(action)
+        self.last_target = np.asarray(arm_q)[:7]
+        self.steps += 1
+
+    def follow(self, path: np.ndarray, settle_steps: int = 2) -> None:
+        for q in path:
+            self._step(q)
+        for _ in range(settle_steps):
+            self._step(path[-1])
+
+    def hold(self, steps: int) -> None:
+        for _ in range(steps):
+            self._step(self.last_target)
+
+    def set_gripper(self, value: float, steps: int = 8) -> None:
+        self.gripper = value
+        self.hold(steps)

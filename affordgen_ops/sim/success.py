@@ -1,0 +1,273 @@
+"""Task success from simulator state, as plain functions of plain values (paper, appendix "Task Description").
+
+Each environment gathers the state these functions need (poses as 4x4 matrices, keypoints in the
+object's canonical frame, contact flags and speeds) and calls them in ``evaluate``; the unit tests call
+them on hand-built states. Each returns a ``Verdict``: the overall ``success`` and the named checks and
+measurements behind it, so a failure says which condition failed.
+
+- pour (teapot-pour, mug-pour): the function point (spout tip, pour lip) above the cup's opening,
+  the object tilted toward it by more than a threshold, still held;
+- hang (mug-hang, handbag-hang): the rack's prong through the handle's hole, the object released,
+  off the table, resting on the rack, at rest;
+- cut (knife-cut, saw-cut): the blade's edge in contact with the food at its top, pointing down,
+  the blade's plane across the food's long axis;
+- organize (shoe-organize): both shoes resting on the rack's shelf, upright, released, pointing the
+  same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Verdict:
+    success: bool
+    checks: dict[str, bool] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def failed(self) -> list[str]:
+        return [k for k, v in self.checks.items() if not v]
+
+
+def _verdict(checks: dict[str, bool], metrics: dict[str, float]) -> Verdict:
+    checks = {k: bool(v) for k, v in checks.items()}
+    return Verdict(all(checks.values()), checks, {k: float(v) for k, v in metrics.items()})
+
+
+def apply(pose: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """A point of the object's frame in the world, for a 4x4 object pose."""
+    return np.asarray(pose)[:3, :3] @ np.asarray(point, dtype=float) + np.asarray(pose)[:3, 3]
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two vectors, radians."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    cos = np.dot(a, b) / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+# --------------------------------------------------------------------------------------------
+# Pouring
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PourCriteria:
+    tilt_threshold_deg: float = 30.0  #: the pour direction must dip below horizontal by at least this
+    max_height_above_rim_m: float = 0.15  #: the function point at most this far above the rim
+    rim_margin_m: float = 0.0  #: allowed horizontal overshoot beyond the rim radius
+    require_held: bool = True
+
+
+@dataclass(frozen=True)
+class PourState:
+    object_pose: np.ndarray  #: 4x4, world
+    function_point: np.ndarray  #: canonical frame (spout tip, pour lip)
+    pour_direction: np.ndarray  #: canonical frame, horizontal: from the object's axis toward the function point
+    rim_center: np.ndarray  #: world, centre of the cup's opening
+    rim_radius: float
+    held: bool
+
+
+def pour_direction(function_point: np.ndarray) -> np.ndarray:
+    """The canonical horizontal direction from the object's vertical axis toward its function point."""
+    d = np.array([function_point[0], function_point[1], 0.0], dtype=float)
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+def pour_success(state: PourState, criteria: PourCriteria = PourCriteria()) -> Verdict:
+    tip = apply(state.object_pose, state.function_point)
+    horizontal = float(np.linalg.norm(tip[:2] - np.asarray(state.rim_center)[:2]))
+    height = float(tip[2] - state.rim_center[2])
+    direction = np.asarray(state.object_pose)[:3, :3] @ np.asarray(state.pour_direction, dtype=float)
+    tilt = float(np.degrees(np.arcsin(np.clip(-direction[2] / max(np.linalg.norm(direction), 1e-12), -1, 1))))
+    checks = {
+        "above_cup": horizontal <= state.rim_radius + criteria.rim_margin_m,
+        "above_rim": 0.0 <= height <= criteria.max_height_above_rim_m,
+        "tilted": tilt >= criteria.tilt_threshold_deg,
+        "held": state.held or not criteria.require_held,
+    }
+    return _verdict(checks, {"horizontal_offset_m": horizontal, "height_above_rim_m": height, "tilt_deg": tilt})
+
+
+# --------------------------------------------------------------------------------------------
+# Hanging
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HangCriteria:
+    max_speed_m_s: float = 0.03  #: "stays hanging": the object at rest
+    max_angular_speed_rad_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class HangState:
+    object_pose: np.ndarray  #: 4x4, world
+    hole_point: np.ndarray  #: canonical frame: centre of the handle's opening (the function point)
+    hole_axis: np.ndarray  #: canonical frame: normal of the plane the handle loop lies in
+    hole_radius: float  #: how far from the hole point the prong may pass and still be inside the loop
+    prong_base: np.ndarray  #: world, where the prong leaves the post
+    prong_tip: np.ndarray  #: world
+    grasped: bool
+    touching_table: bool
+    touching_rack: bool
+    linear_speed: float
+    angular_speed: float
+
+
+def hole_radius_from_keypoints(hole_point: np.ndarray, grip_point: np.ndarray, fraction: float = 0.8) -> float:
+    """A loop's free radius estimated from its keypoints: the grip lies on the loop's far side."""
+    return fraction * float(np.linalg.norm(np.asarray(grip_point) - np.asarray(hole_point)))
+
+
+def prong_through_loop(state: HangState) -> tuple[bool, float, float]:
+    """Whether the prong segment crosses the loop's plane inside the loop: (threaded, distance, segment param)."""
+    rot = np.asarray(state.object_pose)[:3, :3]
+    hole = apply(state.object_pose, state.hole_point)
+    axis = rot @ np.asarray(state.hole_axis, dtype=float)
+    base = np.asarray(state.prong_base, dtype=float)
+    seg = np.asarray(state.prong_tip, dtype=float) - base
+    denom = float(np.dot(axis, seg))
+    if abs(denom) < 1e-9 * max(np.linalg.norm(seg), 1e-9):  # prong lies in the loop's plane: not threaded
+        return False, float("inf"), float("nan")
+    s = float(np.dot(axis, hole - base) / denom)
+    crossing = base + s * seg
+    distance = float(np.linalg.norm(crossing - hole))
+    return (0.0 <= s <= 1.0 and distance <= state.hole_radius), distance, s
+
+
+def hang_success(state: HangState, criteria: HangCriteria = HangCriteria()) -> Verdict:
+    threaded, distance, s = prong_through_loop(state)
+    checks = {
+        "threaded": threaded,
+        "released": not state.grasped,
+        "off_table": not state.touching_table,
+        "on_rack": state.touching_rack,
+        "at_rest": state.linear_speed <= criteria.max_speed_m_s
+        and state.angular_speed <= criteria.max_angular_speed_rad_s,
+    }
+    return _verdict(checks, {"prong_to_hole_m": distance, "prong_param": s, "speed_m_s": state.linear_speed})
+
+
+# --------------------------------------------------------------------------------------------
+# Cutting
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CutCriteria:
+    max_edge_tilt_deg: float = 30.0  #: the edge direction within this of straight down
+    max_cross_angle_deg: float = 30.0  #: the blade's normal within this of the food's long axis
+    top_tolerance_m: float = 0.02  #: edge point within this of the food's top face
+    footprint_margin_m: float = 0.005
+
+
+@dataclass(frozen=True)
+class CutState:
+    object_pose: np.ndarray  #: 4x4, world
+    edge_point: np.ndarray  #: canonical frame: blade edge at mid-length (the function point)
+    edge_direction: np.ndarray  #: canonical frame: from the blade toward its edge (-y for knife and saw)
+    blade_normal: np.ndarray  #: canonical frame: normal of the blade's plane (z for a tool lying flat)
+    food_pose: np.ndarray  #: 4x4, world; the food's frame at its footprint centre on the table
+    food_half_size: np.ndarray  #: half extents along the food's x, y; [2] the height of its top face above its frame
+    in_contact: bool  #: PhysX reports contact force between tool and food
+
+
+def cut_success(state: CutState, criteria: CutCriteria = CutCriteria()) -> Verdict:
+    rot = np.asarray(state.object_pose)[:3, :3]
+    edge = apply(state.object_pose, state.edge_point)
+    food = np.asarray(state.food_pose, dtype=float)
+    local = food[:3, :3].T @ (edge - food[:3, 3])
+    hx, hy, height = (float(v) for v in state.food_half_size)
+    edge_dir = rot @ np.asarray(state.edge_direction, dtype=float)
+    normal = rot @ np.asarray(state.blade_normal, dtype=float)
+    edge_tilt = np.degrees(angle_between(edge_dir, -Z))
+    cross = np.degrees(angle_between(normal, food[:3, 0]))
+    cross = min(cross, 180.0 - cross)
+    m = criteria.footprint_margin_m
+    checks = {
+        "contact": state.in_contact,
+        "edge_on_food": abs(local[0]) <= hx + m
+        and abs(local[1]) <= hy + m
+        and abs(local[2] - height) <= criteria.top_tolerance_m,
+        "edge_down": edge_tilt <= criteria.max_edge_tilt_deg,
+        "perpendicular": cross <= criteria.max_cross_angle_deg,
+    }
+    return _verdict(
+        checks, {"edge_height_above_top_m": local[2] - height, "edge_tilt_deg": edge_tilt, "cross_angle_deg": cross}
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Shoe organizing
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OrganizeCriteria:
+    max_tilt_deg: float = 25.0  #: each shoe upright within this
+    max_relative_yaw_deg: float = 25.0  #: the two shoes' toe directions within this of each other
+    height_tolerance_m: float = 0.03
+    max_speed_m_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class ShoeState:
+    pose: np.ndarray  #: 4x4, world
+    grasped: bool
+    speed: float
+
+
+@dataclass(frozen=True)
+class OrganizeState:
+    shoes: tuple[ShoeState, ...]
+    sole_point: np.ndarray  #: canonical frame (sole_center)
+    toe_direction: np.ndarray  #: canonical frame (+x)
+    shelf_pose: np.ndarray  #: 4x4 world: the shelf's top face centre, x along the rack
+    shelf_half_size: np.ndarray  #: half extents (x, y) of the shelf's top face
+
+
+def organize_success(state: OrganizeState, criteria: OrganizeCriteria = OrganizeCriteria()) -> Verdict:
+    shelf = np.asarray(state.shelf_pose, dtype=float)
+    checks: dict[str, bool] = {}
+    metrics: dict[str, float] = {}
+    toes = []
+    for i, shoe in enumerate(state.shoes):
+        sole = apply(shoe.pose, state.sole_point)
+        local = shelf[:3, :3].T @ (sole - shelf[:3, 3])
+        up = np.asarray(shoe.pose)[:3, :3] @ Z
+        tilt = np.degrees(angle_between(up, Z))
+        toe = np.asarray(shoe.pose)[:3, :3] @ np.asarray(state.toe_direction, dtype=float)
+        toes.append(toe)
+        checks[f"shoe{i}_on_shelf"] = (
+            abs(local[0]) <= state.shelf_half_size[0]
+            and abs(local[1]) <= state.shelf_half_size[1]
+            and abs(local[2]) <= criteria.height_tolerance_m
+        )
+        checks[f"shoe{i}_upright"] = tilt <= criteria.max_tilt_deg
+        checks[f"shoe{i}_released"] = not shoe.grasped and shoe.speed <= criteria.max_speed_m_s
+        metrics[f"shoe{i}_tilt_deg"] = tilt
+        metrics[f"shoe{i}_height_m"] = local[2]
+    flat = [np.array([t[0], t[1], 0.0]) for t in toes]
+    relative = np.degrees(angle_between(flat[0], flat[1])) if len(flat) == 2 else 0.0
+    checks["same_orientation"] = relative <= criteria.max_relative_yaw_deg
+    metrics["relative_yaw_deg"] = relative
+    return _verdict(checks, metrics)
+
+
+def shoes_placed(verdict: Verdict) -> int:
+    """How many shoes are on the shelf, upright and released (the paper counts placed shoes)."""
+    return sum(
+        verdict.checks.get(f"shoe{i}_on_shelf", False)
+        and verdict.checks.get(f"shoe{i}_upright", False)
+        and verdict.checks.get(f"shoe{i}_released", False)
+        for i in range(2)
+    )

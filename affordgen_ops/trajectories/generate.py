@@ -1,0 +1,363 @@
+"""Demonstration generation for one mesh: poses, planned trajectories, simulation checks, one parquet.
+
+``generate_for_mesh`` is what the Dagster ``trajectories`` asset and ``affordgen generate`` call: for a
+mesh of the task's category (canonical frame) with its affording and function points, it draws the
+poses (``poses.sample_poses``), plans a trajectory per pose from the task's source demonstration(s)
+(``plan.EpisodePlanner``; with several demonstrations, episode ``i`` replays demonstration ``i mod n``),
+runs each in the simulator (``simcheck.execute``) and writes every step of every executed episode,
+success or failure, to one parquet (``store``). A ``GenerationSession`` holds the task's environment
+and planner so that many meshes reuse one (the environment takes seconds to build).
+
+Failures are kept apart, never dropped: ``ik`` (a waypoint without an inverse-kinematics solution),
+``planning`` (no collision-free transition) or ``task`` (ran, but the task's success check failed).
+The same seed gives the same poses, the same plans and -- the physics being deterministic on the CPU --
+the same recorded states.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affordgen_ops.conventions import SYMMETRIES_ABOUT_Z, TASKS, TaskSpec
+from affordgen_ops.errors import AffordGenError, MeshInputError
+from affordgen_ops.experts.planning import PlanningConfig
+from affordgen_ops.sim.scene import TablePose, matrix_to_pq
+from affordgen_ops.trajectories.plan import (
+    FAILURE_REASONS,
+    Episode,
+    EpisodePlan,
+    EpisodePlanner,
+    PlanConfig,
+    PlanError,
+    fast_fk,
+)
+from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_poses
+from affordgen_ops.trajectories.source import SourceTrajectory, load_source
+
+#: Bumped when what a generated parquet holds changes meaning (the asset's code version).
+GENERATION_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """How trajectories are generated; ``poses`` and ``seed`` are the asset's configuration."""
+
+    poses: int = 10
+    seed: int = 0
+    simulate: bool = True  #: run each trajectory in the simulator (off: plans only, for throughput)
+    plan: PlanConfig = field(default_factory=PlanConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+
+
+@dataclass
+class EpisodeOutcome:
+    """One attempt: its pose, how it went, and where its time went."""
+
+    episode: int
+    episode_seed: int
+    pose: TablePose
+    source_demo: str
+    success: bool | None  #: None when the simulator check was skipped and planning succeeded
+    failure_reason: str  #: "" | "ik" | "planning" | "task"
+    failure_detail: str
+    steps: int = 0
+    methods: dict[str, str] = field(default_factory=dict)  #: how each transition was found
+    slowdown: dict[str, float] = field(default_factory=dict)  #: retiming of the replayed segments
+    skill_turn_deg: float | None = None  #: the goal's symmetric turn the skill was replayed about
+    metrics: dict[str, float] = field(default_factory=dict)  #: the task's success measurements
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["pose"] = {"x": self.pose.x, "y": self.pose.y, "yaw_deg": self.pose.yaw_deg}
+        return out
+
+
+@dataclass
+class GenerationSummary:
+    """What one mesh's generation gave (the asset's metadata, the CLI's JSON)."""
+
+    task: str
+    mesh: str
+    seed: int
+    attempts: int
+    successes: int
+    failures_by_reason: dict[str, int]
+    seconds: float
+    timings_s: dict[str, float]  #: per stage: setup, replay, ik, planning, fk, simulation, write
+    simulated: bool
+    episodes: list[EpisodeOutcome]
+    out_parquet: Path | None = None
+    pose_coverage: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def yield_(self) -> float:
+        """Successes over attempts (planned-without-failure over attempts when not simulated)."""
+        return self.successes / self.attempts if self.attempts else 0.0
+
+    def to_json(self, episodes: bool = False) -> dict[str, Any]:
+        out = {"task": self.task, "mesh": self.mesh, "seed": self.seed, "attempts": self.attempts,
+               "successes": self.successes, "yield": round(self.yield_, 4), "simulated": self.simulated,
+               "failures_by_reason": dict(self.failures_by_reason), "seconds": round(self.seconds, 3),
+               "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},
+               "pose_coverage": {k: round(v, 3) for k, v in self.pose_coverage.items()},
+               "out_parquet": str(self.out_parquet) if self.out_parquet else None}
+        if episodes:
+            out["episodes"] = [e.to_json() for e in self.episodes]
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# The mesh as the simulator takes it
+# --------------------------------------------------------------------------------------------
+
+
+def target_asset(task: TaskSpec, mesh_path: Path, keypoints: Mapping[str, Sequence[float]], name: str = ""):
+    """An ``ObjectAsset`` of a canonical mesh with (at least) the task's affording and function points.
+
+    ``sim.assets.asset_from_canonical`` wants every keypoint of the category; generation has only the two
+    the task names (a cross-category source gives no others), so the two are checked here instead: present,
+    finite, and on the mesh's bounding box.
+    """
+    from affordgen_ops.meshes.io import load_mesh
+    from affordgen_ops.sim.assets import KEYPOINT_BOX_MARGIN_M, ObjectAsset
+
+    mesh_path = Path(mesh_path)
+    mesh = load_mesh(mesh_path)
+    points = {k: np.asarray(v, dtype=float) for k, v in keypoints.items()}
+    lo, hi = mesh.bounds
+    for key in (task.affording_point, task.function_point):
+        if key not in points:
+            have = ", ".join(points) or "none"
+            raise MeshInputError(mesh_path, f"{task.name} needs the keypoint {key!r} (have: {have})")
+        p = points[key]
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise MeshInputError(mesh_path, f"keypoint {key!r} must be three finite numbers")
+        if np.any(p < lo - KEYPOINT_BOX_MARGIN_M) or np.any(p > hi + KEYPOINT_BOX_MARGIN_M):
+            raise MeshInputError(mesh_path, f"keypoint {key!r} at {np.round(p, 3).tolist()} lies off the mesh")
+    return ObjectAsset(task.category, mesh_path, points, name=name or mesh_path.parent.name or mesh_path.stem)
+
+
+# --------------------------------------------------------------------------------------------
+# A task's environment and planner, shared by the meshes generated in one process
+# --------------------------------------------------------------------------------------------
+
+
+class GenerationSession:
+    """One task's simulator environment, arm planner and source trajectories, reused across meshes."""
+
+    def __init__(self, task: str, demo_paths: Sequence[Path], planning: PlanningConfig | None = None) -> None:
+        if task not in TASKS:
+            raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
+        if not demo_paths:
+            raise AffordGenError(f"{task}: no source demonstration to replay")
+        self.spec = TASKS[task]
+        self.demo_paths = [Path(p) for p in demo_paths]
+        self.planning = planning or PlanningConfig()
+        self.env = None
+        self.arm = None
+        self.fk = None
+        self.sources: list[SourceTrajectory] = []
+        self.asset = None
+        self.setup_s = 0.0
+
+    def use(self, asset) -> None:
+        """Put ``asset`` into the scene (building the environment on first use)."""
+        from affordgen_ops.sim import make_env
+        from affordgen_ops.trajectories.arm import GenerationArmPlanner
+
+        start = time.perf_counter()
+        if self.env is None:
+            self.env = make_env(self.spec.name, asset)
+            self.env.reset(seed=0)
+            self.arm = GenerationArmPlanner(self.env, self.planning)
+            self.fk = fast_fk(self.arm)
+            self.sources = [load_source(p, self.spec, self.fk) for p in self.demo_paths]
+        elif asset.identity != self.asset.identity:
+            self.env.reset(seed=0, options={"object_asset": asset})
+        self.asset = asset
+        self.setup_s = time.perf_counter() - start
+
+    def episode_planner(self, config: PlanConfig) -> EpisodePlanner:
+        from affordgen_ops.experts.planning import actor_points, table_points
+        from affordgen_ops.sim.convex import convex_parts
+        from affordgen_ops.sim.scene import REST_QPOS
+
+        u = self.env.unwrapped
+        static = np.vstack([table_points(), actor_points(u.goal)])
+        hulls = convex_parts(self.asset.mesh_path, self.asset.decomposition)[1]
+        return EpisodePlanner(self.arm, static, hulls, REST_QPOS.copy(), config,
+                              goal_symmetry=SYMMETRIES_ABOUT_Z[self.spec.goal_category])
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+    def __enter__(self) -> GenerationSession:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def demos_of(source_dir: Path) -> list[Path]:
+    """The task's usable source demonstrations in ``source_dir`` (``task_source.source_demo_paths``,
+    successful and annotated), or an error."""
+    from affordgen_ops.task_source import DEMOS_DIR, source_demo_paths
+    from affordgen_ops.trajectories.source import usable_demo
+
+    paths = [p for p in source_demo_paths(Path(source_dir)) if usable_demo(p)]
+    if not paths:
+        raise AffordGenError(f"{Path(source_dir) / DEMOS_DIR}: no successful, annotated source demonstration "
+                             "(*.mcap) to replay")
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# Generation
+# --------------------------------------------------------------------------------------------
+
+
+def generate_for_mesh(
+    task: str,
+    source: Path | Sequence[Path] | GenerationSession,
+    target_mesh_path: Path,
+    target_keypoints: Mapping[str, Sequence[float]],
+    poses: int,
+    seed: int,
+    out_parquet: Path | None,
+    *,
+    mesh_name: str = "",
+    config: GenerationConfig | None = None,
+    progress: Callable[[int, int, EpisodeOutcome], None] | None = None,
+) -> GenerationSummary:
+    """Generate ``poses`` trajectories of ``task`` on one mesh and write them to ``out_parquet``.
+
+    ``source`` is the task's source folder (``<storage>/source_demos/<task>``, its ``demos/*.mcap`` are
+    replayed), a list of demonstration files, or a ``GenerationSession`` to reuse. The mesh is a
+    canonical-frame file of the task's category; ``target_keypoints`` are canonical, under the task's
+    names (``TASKS[task].affording_point`` / ``function_point``). ``out_parquet`` None writes nothing.
+    """
+    base = config or GenerationConfig()
+    config = GenerationConfig(poses=poses, seed=seed, simulate=base.simulate, plan=base.plan, planning=base.planning)
+    if poses < 1:
+        raise AffordGenError(f"poses must be at least 1, not {poses}")
+    spec = TASKS.get(task)
+    if spec is None:
+        raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
+    start = time.perf_counter()
+    own_session = not isinstance(source, GenerationSession)
+    if own_session:
+        paths = demos_of(Path(source)) if isinstance(source, (str, Path)) else [Path(p) for p in source]
+        session = GenerationSession(task, paths, config.planning)
+    else:
+        session = source
+        if session.spec.name != task:
+            raise AffordGenError(f"the session is for {session.spec.name}, not {task}")
+    asset = target_asset(spec, Path(target_mesh_path), target_keypoints, mesh_name)
+    mesh = mesh_name or asset.name
+    try:
+        session.use(asset)
+        summary, rows = _generate(session, spec, asset, mesh, config, progress)
+        summary.timings_s["setup_s"] = session.setup_s
+        if out_parquet is not None:
+            t0 = time.perf_counter()
+            _write(summary, rows, out_parquet, config, asset)
+            summary.timings_s["write_s"] = time.perf_counter() - t0
+            summary.out_parquet = Path(out_parquet)
+    finally:
+        if own_session:
+            session.close()
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def _generate(session: GenerationSession, spec: TaskSpec, asset, mesh: str, config: GenerationConfig,
+              progress) -> tuple[GenerationSummary, list]:
+    from affordgen_ops.trajectories.simcheck import drive_lag_s, run_episode
+    from affordgen_ops.trajectories.store import EpisodeRows
+
+    u = session.env.unwrapped
+    planner = session.episode_planner(config.plan)
+    region = u._object_regions()[0]
+    poses = sample_poses(region, config.poses, config.seed, mesh)
+    goal = u.goal_matrix()
+    lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
+    aff = asset.keypoint(spec.affording_point)
+    fun = asset.keypoint(spec.function_point)
+    totals = dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+    outcomes: list[EpisodeOutcome] = []
+    rows: list[EpisodeRows] = []
+    for i, pose in enumerate(poses):
+        ep_seed = episode_seed(config.seed, mesh, i)
+        src = session.sources[i % len(session.sources)]
+        outcome = EpisodeOutcome(i, ep_seed, pose, src.path.name, None, "", "")
+        episode = Episode(src, aff, fun, pose.matrix(0.0), goal)
+        if config.simulate:
+            run = run_episode(session.env, planner, episode, pose, ep_seed, lead)
+            totals["simulation_s"] += run.simulation_s
+            totals["planning_s"] += run.planning_s
+            outcome.timings_s = {"planning_s": run.planning_s, **run.planner_timings, "simulation_s": run.simulation_s}
+            outcome.success = run.success
+            outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
+            outcome.metrics = run.metrics
+            segments, actions, observed = run.segments, run.actions, run.observed
+        else:
+            t0 = time.perf_counter()
+            try:
+                plan = planner.plan(episode, ep_seed)
+                segments = plan.segments
+            except PlanError as failure:
+                outcome.success, outcome.failure_reason, outcome.failure_detail = False, failure.reason, failure.detail
+                segments = []
+            outcome.timings_s = {"planning_s": time.perf_counter() - t0, **planner.timings}
+            totals["planning_s"] += outcome.timings_s["planning_s"]
+            actions = EpisodePlan(segments, pose.matrix(0.0), planner.dt).actions(lead) if segments else None
+            observed = None
+        for key in ("ik_s", "transition_s"):
+            totals[key] += outcome.timings_s.get(key, 0.0)
+        outcome.methods = {s.name: s.method for s in segments if s.name.startswith("transition")}
+        outcome.slowdown = {s.name: round(s.slowdown, 3) for s in segments if s.method == "replay"}
+        outcome.skill_turn_deg = next((s.turn_deg for s in segments if s.name == "skill"), None)
+        if segments:
+            executed = EpisodePlan(segments, pose.matrix(0.0), planner.dt)
+            t0 = time.perf_counter()
+            qpos = executed.qpos()
+            planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
+            totals["fk_s"] += time.perf_counter() - t0
+            outcome.steps = len(qpos)
+            rows.append(EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
+                                    executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
+                                    outcome.success, outcome.failure_reason, outcome.failure_detail))
+        outcomes.append(outcome)
+        if progress:
+            progress(i, len(poses), outcome)
+    failures = dict.fromkeys(FAILURE_REASONS, 0)
+    for o in outcomes:
+        if o.failure_reason:
+            failures[o.failure_reason] += 1
+    successes = sum(1 for o in outcomes if (o.success if config.simulate else not o.failure_reason))
+    summary = GenerationSummary(spec.name, mesh, config.seed, len(outcomes), successes, failures, 0.0, totals,
+                                config.simulate, outcomes, pose_coverage=pose_coverage(region, poses))
+    return summary, rows
+
+
+def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: GenerationConfig, asset) -> None:
+    from affordgen_ops.trajectories.store import write_trajectories
+
+    metadata = {
+        "version": GENERATION_VERSION,
+        "task": summary.task, "mesh": summary.mesh, "seed": config.seed, "poses": config.poses,
+        "mesh_file": str(asset.mesh_path), "mesh_identity": asset.identity,
+        "keypoints": {k: np.asarray(v, dtype=float).tolist() for k, v in asset.keypoints.items()},
+        "plan_config": asdict(config.plan), "simulated": config.simulate,
+        "summary": summary.to_json(), "episodes": [e.to_json() for e in summary.episodes],
+    }
+    write_trajectories(Path(out_parquet), summary.task, summary.mesh, config.seed, rows, metadata)

@@ -1,0 +1,583 @@
+"""One generated trajectory, planned: replayed grasp and skill segments, planned transitions, joint targets.
+
+For a new mesh (its affording and function points) at a new pose ``T'``:
+
+1. the grasp segment's end-effector poses follow ``replay.transfer_grasp_segment`` and the skill
+   segment's ``replay.transfer_skill_segment`` (function point relative to the goal object);
+2. every waypoint of both gets a joint solution by inverse kinematics, each seeded by the previous one,
+   so the arm moves continuously; a waypoint without a solution, or a solution that jumps, is an IK
+   failure. The segments keep the source's timing, slowed down uniformly where the new joint path
+   would exceed the Panda's velocity or acceleration limits;
+3. each replayed segment's first configuration is chosen so that the whole segment can be followed
+   (the IK solution nearest the arm first, other branches when that one runs into a joint limit), and
+   the transitions to it (from the robot's start to the pre-grasp; from the grasp, lifted, to the
+   skill's first configuration, with the object in hand) are planned by ``experts.planning.ArmPlanner`` over mplib: the
+   table and the goal object (and, before the grasp, the object) are obstacles, the grasped object's
+   convex hulls are attached to the hand. In order: a screw motion (mplib's Cartesian interpolation,
+   collision-checked all along); a spherical-linear interpolation of the end-effector pose solved by IK
+   waypoint by waypoint, used only when every waypoint is checked free; each of those up, across and
+   down; a straight line in joint space; a seeded RRT-Connect. Planned paths are time
+   parameterised by TOPP-RA (toppra, through mplib) under the planner's joint velocity and acceleration
+   limits -- the expert's (``PlanningConfig``: 0.55 rad/s and 0.55 rad/s^2, 0.6 of that while carrying),
+   well inside the Panda's own (``PANDA_VELOCITY_LIMITS``, ``PANDA_ACCELERATION_LIMITS``), which the
+   replayed segments are held to (``PlanConfig.limit_fraction`` of them).
+
+Nothing here steps the simulator: the plan is a function of the source, the mesh, its points, the pose
+and the seed. ``simcheck`` then runs it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.trajectories.replay import (
+    ee_to_function_point,
+    invert,
+    transfer_grasp_segment,
+    transfer_skill_segment,
+)
+from affordgen_ops.trajectories.source import SourceTrajectory
+
+#: Failure reasons a generated trajectory can be kept apart with (``simcheck`` adds "task").
+IK, PLANNING, TASK = "ik", "planning", "task"
+FAILURE_REASONS = (IK, PLANNING, TASK)
+
+SEGMENTS = ("transition_0", "grasp", "transition_1", "skill")
+
+#: The Franka Panda's joint velocity (rad/s) and acceleration (rad/s^2) limits (Franka's datasheet).
+PANDA_VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+
+
+class PlanError(AffordGenError):
+    """No executable trajectory for this mesh at this pose; ``reason`` is ``ik`` or ``planning``."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Knobs of the trajectory planning; the defaults are what the benchmark was run with."""
+
+    lift_m: float = 0.08  #: straight up after the grasp, before the transition proper
+    transition_settle_steps: int = 3  #: steps holding a transition's end, so the next stage starts at rest
+    settle_steps: int = 40  #: steps holding the skill's last targets (a released object comes to rest)
+    closed_loop: bool = True  #: re-plan from the grip measured in the simulator (``simcheck``)
+    regrasp_tolerance_m: float = 0.002  #: re-plan the skill when the measured grip moves its function point more
+    track_lead: bool = True  #: command targets ahead by the joint drives' lag (``EpisodePlan.actions``)
+    via_clearance_m: float = 0.08  #: the up-across-down transition rises this far above both ends
+    carry_speed: float = 0.6  #: fraction of the planner's joint speed while holding the object
+    max_joint_step_rad: float = 0.3  #: an IK solution further than this from the previous one is a jump
+    max_slowdown: float = 4.0  #: a segment that needs slowing more than this is an IK failure
+    limit_fraction: float = 0.5  #: replayed segments stay under this fraction of the Panda's joint limits
+    slerp_waypoints_per_m: float = 60.0  #: density of the last-resort interpolation
+    ik_branches: int = 6  #: seeded random IK restarts tried when the nearest solution cannot follow a segment
+    turn_step_deg: float = 15.0  #: turns tried about a rotationally symmetric goal (a cup)
+    max_turns: int = 6  #: at most this many of the goal's symmetric turns are tried, least hand rotation first
+    arrival_tolerance_rad: float = 0.05  #: a Cartesian transition must end this close to the chosen configuration
+    object_point_spacing_m: float = 0.008
+
+
+@dataclass
+class PlannedSegment:
+    name: str
+    qpos: np.ndarray  #: (N, 7) arm joint targets, one per control step
+    gripper: np.ndarray  #: (N,) gripper command
+    method: str = ""  #: how a transition was found; "replay" for the replayed segments
+    slowdown: float = 1.0
+    turn_deg: float = 0.0  #: for the skill: the goal's symmetric turn it was replayed about
+
+
+@dataclass
+class EpisodePlan:
+    segments: list[PlannedSegment]
+    object_pose: np.ndarray  #: T', 4x4
+    dt: float  #: control period, s
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def num_steps(self) -> int:
+        return sum(len(s.qpos) for s in self.segments)
+
+    def qpos(self) -> np.ndarray:
+        """(N, 7) the planned joint path."""
+        return np.vstack([s.qpos for s in self.segments])
+
+    def gripper(self) -> np.ndarray:
+        return np.concatenate([s.gripper for s in self.segments])
+
+    def actions(self, lead_s: float = 0.0) -> np.ndarray:
+        """(N, 8) actions for ``pd_joint_pos``: 7 joint targets and the gripper command.
+
+        ``lead_s`` > 0 commands each target of a *replayed* segment ahead of its path by ``lead_s`` times
+        its planned velocity: a PD joint drive with stiffness k and damping d trails a path moving at speed
+        v by (d / k) v, so with ``lead_s = d / k`` the arm follows the replayed path instead of lagging
+        behind it (by about a centimetre at the hand, enough to miss a mug's handle hole). Transitions are
+        left to lag: only their freedom from collision matters, and the lag smooths the accelerations a
+        grasped object feels (leading them made a teapot slip out of the fingers).
+        """
+        parts = []
+        for s in self.segments:
+            q = s.qpos
+            if lead_s > 0 and s.method == "replay" and len(q) > 1:
+                q = q + lead_s * np.gradient(q, self.dt, axis=0)
+            parts.append(np.hstack([q, s.gripper[:, None]]))
+        return np.vstack(parts).astype(np.float32)
+
+    def segment_names(self) -> list[str]:
+        return [s.name for s in self.segments for _ in range(len(s.qpos))]
+
+    def segment_ends(self) -> dict[str, int]:
+        """Index of each segment's last step in the whole trajectory."""
+        out, n = {}, 0
+        for s in self.segments:
+            n += len(s.qpos)
+            out[s.name] = n - 1
+        return out
+
+
+def fast_fk(planner) -> Callable[[np.ndarray], np.ndarray]:
+    """``arm_qpos -> 4x4`` world TCP pose, as ``ArmPlanner.fk`` but with the robot's base pose read once
+    (the base never moves; reading it from the simulator is most of ``fk``'s time)."""
+    from affordgen_ops.sim.scene import actor_matrix, pose_matrix
+
+    base = actor_matrix(planner.env.agent.robot)
+    model = planner.planner.pinocchio_model
+    link = planner.planner.move_group_link_id
+    pad = planner.planner.pad_qpos
+
+    def fk(qpos: np.ndarray) -> np.ndarray:
+        model.compute_forward_kinematics(pad(np.array(qpos, dtype=float)))
+        local = np.asarray(model.get_link_pose(link))
+        return base @ pose_matrix(local[:3], local[3:])
+
+    return fk
+
+
+def retime(qpos: np.ndarray, gripper: np.ndarray, dt: float, vel_limit: np.ndarray, acc_limit: np.ndarray,
+           max_slowdown: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Slow a joint path down uniformly until it respects the limits; (qpos, gripper, factor).
+
+    Uniform scaling by ``s`` divides velocities by ``s`` and accelerations by ``s**2``; the path and the
+    gripper's timing along it are kept.
+    """
+    if len(qpos) < 3:
+        return qpos, gripper, 1.0
+    vel = np.diff(qpos, axis=0) / dt
+    acc = np.diff(vel, axis=0) / dt
+    factor = max(1.0, float(np.max(np.abs(vel) / vel_limit)), float(np.sqrt(np.max(np.abs(acc) / acc_limit))))
+    if factor > max_slowdown:
+        raise PlanError(IK, f"the replayed joint path needs {factor:.1f}x slowing to respect the joint limits")
+    if factor <= 1.0 + 1e-9:
+        return qpos, gripper, 1.0
+    n = len(qpos)
+    t_new = np.linspace(0.0, n - 1, int(np.ceil((n - 1) * factor)) + 1)
+    q_new = np.stack([np.interp(t_new, np.arange(n), qpos[:, j]) for j in range(qpos.shape[1])], axis=1)
+    g_new = np.asarray(gripper)[np.clip(np.rint(t_new).astype(int), 0, n - 1)]
+    return q_new, g_new, factor
+
+
+def time_parameterise(arm_path: np.ndarray, planner, dt: float) -> np.ndarray:
+    """Joint positions at the control rate along ``arm_path``, time-optimal under the planner's joint
+    velocity and acceleration limits (TOPP-RA, through mplib's ``Planner.TOPP``)."""
+    keep = [0] + [i for i in range(1, len(arm_path)) if np.abs(arm_path[i] - arm_path[i - 1]).max() > 1e-6]
+    arm_path = np.asarray(arm_path, dtype=float)[keep]
+    if len(arm_path) < 2:
+        return arm_path
+    _, positions, *_ = planner.planner.TOPP(arm_path, dt)
+    return np.vstack([positions, arm_path[-1:]])
+
+
+def slerp_poses(start: np.ndarray, goal: np.ndarray, count: int) -> np.ndarray:
+    """``count`` poses from ``start`` to ``goal``: positions on the line, orientations by slerp."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    count = max(2, int(count))
+    fractions = np.linspace(0.0, 1.0, count)
+    rotations = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([start[:3, :3], goal[:3, :3]])))(fractions)
+    out = np.tile(np.eye(4), (count, 1, 1))
+    out[:, :3, :3] = rotations.as_matrix()
+    out[:, :3, 3] = start[:3, 3] + fractions[:, None] * (goal[:3, 3] - start[:3, 3])
+    return out
+
+
+class EpisodePlanner:
+    """Plans episodes of one task on one mesh (the planner, the static obstacles and the object's shape).
+
+    ``planner`` is an ``experts.planning.ArmPlanner`` for the task's environment; ``static_points`` are the
+    table and goal object as collision points; ``hulls`` the object's convex parts (canonical frame).
+    """
+
+    def __init__(self, planner, static_points: np.ndarray, hulls: list[trimesh.Trimesh], rest_qpos: np.ndarray,
+                 config: PlanConfig | None = None, goal_symmetry: tuple[float, ...] | str = (0.0,)) -> None:
+        from affordgen_ops.experts.planning import surface_points
+
+        config = config or PlanConfig()
+        self.planner = planner
+        self.fk = fast_fk(planner)
+        self.static_points = np.asarray(static_points, dtype=float)
+        self.hulls = hulls
+        self.rest_qpos = np.asarray(rest_qpos, dtype=float)
+        self.goal_symmetry = goal_symmetry  #: ``conventions.SYMMETRIES_ABOUT_Z`` of the goal's category
+        self.config = config
+        merged = trimesh.util.concatenate(hulls)
+        self.object_points_local = surface_points(merged, np.eye(4), config.object_point_spacing_m)
+        self.dt = float(planner.env.control_timestep)
+        self.arm_idx = planner.arm_idx
+        self.vel_limit = PANDA_VELOCITY_LIMITS * config.limit_fraction
+        self.acc_limit = PANDA_ACCELERATION_LIMITS * config.limit_fraction
+        self.rng = np.random.RandomState(0)
+        self.timings = {"ik_s": 0.0, "transition_s": 0.0}
+
+    def full_qpos(self, arm: np.ndarray, fingers_from: np.ndarray) -> np.ndarray:
+        """The planner's full configuration with ``arm``'s joints, the rest (fingers) from ``fingers_from``."""
+        q = np.asarray(fingers_from, dtype=float).copy()
+        q[self.arm_idx] = arm
+        return q
+
+    def retime(self, qpos: np.ndarray, gripper: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        return retime(qpos, gripper, self.dt, self.vel_limit, self.acc_limit, self.config.max_slowdown)
+
+    def _settled(self, path: np.ndarray) -> np.ndarray:
+        """``path`` and a few steps holding its end, so that the arm is at rest where the next stage starts."""
+        return np.vstack([path, np.repeat(path[-1:], self.config.transition_settle_steps, axis=0)])
+
+    # ------------------------------------------------------------------ inverse kinematics
+    def ik_chain(self, name: str, targets: np.ndarray, seed_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint solutions (N, 7) of a pose sequence, each seeded by the previous; and the last full qpos."""
+        start = time.perf_counter()
+        try:
+            q = np.asarray(seed_q, dtype=float)
+            out = []
+            for i, target in enumerate(targets):
+                solution = self.planner.ik(target, q, use_env=False)
+                if solution is None:
+                    raise PlanError(IK, f"no IK solution for {name} waypoint {i + 1}/{len(targets)} at "
+                                        f"{np.round(target[:3, 3], 3).tolist()}")
+                arm = np.asarray(solution, dtype=float)[self.arm_idx]
+                if out and np.abs(arm - out[-1]).max() > self.config.max_joint_step_rad:
+                    raise PlanError(IK, f"IK solution of {name} waypoint {i + 1}/{len(targets)} jumps by "
+                                        f"{np.abs(arm - out[-1]).max():.2f} rad")
+                out.append(arm)
+                q = np.asarray(solution, dtype=float)
+            return np.asarray(out), q
+        finally:
+            self.timings["ik_s"] += time.perf_counter() - start
+
+    def feasible_chain(self, name: str, targets: np.ndarray, near_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A continuous joint path through ``targets`` that starts collision-free, preferring the start
+        configuration nearest ``near_q``; other IK branches (seeded random restarts) when that one runs
+        into a joint limit or a jump part-way. Returns the path (N, 7) and its first full qpos."""
+        p = self.planner
+        near_q = np.asarray(near_q, dtype=float)
+        lo, hi = p.limits[:, 0], p.limits[:, 1]
+        seeds = [near_q] + [self.full_qpos(lo + self.rng.uniform(size=len(lo)) * (hi - lo), near_q)
+                            for _ in range(self.config.ik_branches)]
+        first_error: PlanError | None = None
+        tried: list[np.ndarray] = []
+        for seed in seeds:
+            start = time.perf_counter()
+            q0 = p.ik(targets[0], seed, use_env=True)
+            self.timings["ik_s"] += time.perf_counter() - start
+            if q0 is None:
+                continue
+            arm0 = np.asarray(q0, dtype=float)[self.arm_idx]
+            if any(np.abs(arm0 - t).max() < 1e-2 for t in tried):
+                continue
+            tried.append(arm0)
+            try:
+                arms, _ = self.ik_chain(name, targets, q0)
+                return arms, np.asarray(q0, dtype=float)
+            except PlanError as exc:
+                first_error = first_error or exc
+        if first_error is not None:
+            raise first_error
+        raise PlanError(IK, f"no collision-free IK solution for the first {name} waypoint at "
+                            f"{np.round(targets[0][:3, 3], 3).tolist()}")
+
+    # ------------------------------------------------------------------ transitions
+    def transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool) -> tuple[np.ndarray, str]:
+        """A collision-free joint path (N, 7) from ``start_q`` to the configuration ``goal_q``; (path, method)."""
+        start = time.perf_counter()
+        try:
+            return self._transition(np.asarray(start_q, dtype=float), np.asarray(goal_q, dtype=float), carrying)
+        finally:
+            self.timings["transition_s"] += time.perf_counter() - start
+
+    def _arrives(self, path: np.ndarray | None, goal_q: np.ndarray) -> bool:
+        tol = self.config.arrival_tolerance_rad
+        return path is not None and float(np.abs(path[-1] - goal_q[self.arm_idx]).max()) < tol
+
+    def cartesian_paths(self, start_q: np.ndarray, goal: np.ndarray):
+        """Collision-checked Cartesian paths from ``start_q`` to the TCP pose ``goal``, best first. Yields
+        (path, method): a screw motion (mplib); a spherical-linear interpolation solved by IK waypoint by
+        waypoint (where the screw's Jacobian steps stall at a joint limit); then each of those up, across
+        and down. They turn the hand about one axis at a uniform rate, which a grasped object that can
+        pivot about the fingers (a teapot held by its handle's bar) rides out far better than the turns
+        of a joint-space path."""
+        here = self.fk(start_q)
+        for method, leg in (("screw", self._screw), ("slerp", self._checked_slerp)):
+            path = leg(start_q, here, goal)
+            if path is not None:
+                yield path, method
+        height = max(here[2, 3], goal[2, 3]) + self.config.via_clearance_m
+        up = here.copy()
+        up[2, 3] = height
+        above = goal.copy()
+        above[2, 3] = height
+        for method, leg in (("via_screw", self._screw), ("via_slerp", self._checked_slerp)):
+            legs, q, pose = [], start_q, here
+            for waypoint in (up, above, goal):
+                path = leg(q, pose, waypoint)
+                if path is None:
+                    break
+                legs.append(path)
+                q, pose = self.full_qpos(path[-1], q), waypoint
+            else:
+                yield np.vstack(legs), method
+
+    def _screw(self, start_q: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        return self.planner.screw(goal, start_q, use_env=True)
+
+    def _transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool) -> tuple[np.ndarray, str]:
+        p = self.planner
+        goal = self.fk(goal_q)
+        for path, method in self.cartesian_paths(start_q, goal):
+            if self._arrives(path, goal_q):
+                return path, method
+        path = p.joint_line(goal_q, start_q, use_env=True)
+        if path is not None:
+            return path, "joint_line"
+        path = p.seeded_rrt(goal_q, start_q, use_env=True)
+        if path is not None:
+            return path, "rrt"
+        raise PlanError(PLANNING, f"no collision-free transition to {np.round(goal[:3, 3], 3).tolist()}"
+                        + (" with the object in hand" if carrying else ""))
+
+    def transition_into(self, name: str, start_q: np.ndarray, targets: np.ndarray, carrying: bool,
+                        cartesian_only: bool = False) -> tuple[np.ndarray, str, np.ndarray, np.ndarray]:
+        """A transition from ``start_q`` into a replayed segment and the segment's joint path.
+
+        A Cartesian path to the segment's first pose is taken when the segment can be followed from where
+        it arrives; otherwise the segment's start configuration is chosen first (``feasible_chain``) and the
+        transition planned to it. Returns (transition path, method, segment joint path, segment start qpos).
+        """
+        start = time.perf_counter()
+        try:
+            for path, method in self.cartesian_paths(start_q, targets[0]):
+                q_end = self.full_qpos(path[-1], start_q)
+                try:
+                    arms, _ = self.ik_chain(name, targets, q_end)
+                except PlanError:
+                    continue
+                return path, method, arms, q_end
+        finally:
+            self.timings["transition_s"] += time.perf_counter() - start
+        if cartesian_only:
+            raise PlanError(PLANNING, f"no Cartesian transition into the {name} segment")
+        arms, q0 = self.feasible_chain(name, targets, start_q)
+        path, method = self.transition(start_q, q0, carrying)
+        return path, method, arms, q0
+
+    def _checked_slerp(self, start_q: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Spherical-linear interpolation of the TCP pose, kept only if every waypoint is reachable and free."""
+        p = self.planner
+        distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+        poses = slerp_poses(start, goal, int(np.ceil(distance * self.config.slerp_waypoints_per_m)) + 8)
+        q = np.asarray(start_q, dtype=float)
+        arms = [q[self.arm_idx]]
+        for pose in poses[1:]:
+            solution = p.ik(pose, q, use_env=True)
+            if solution is None:
+                return None
+            arm = np.asarray(solution, dtype=float)[self.arm_idx]
+            if np.abs(arm - arms[-1]).max() > self.config.max_joint_step_rad:
+                return None
+            arms.append(arm)
+            q = np.asarray(solution, dtype=float)
+        return time_parameterise(np.asarray(arms), self.planner, self.dt)
+
+    def _carrying(self, tcp_to_object: np.ndarray | None):
+        """Context for planning with the object's hulls attached at ``tcp_to_object`` (None: nothing held)."""
+        import contextlib
+
+        p = self.planner
+
+        @contextlib.contextmanager
+        def attached():
+            if tcp_to_object is None:
+                yield
+                return
+            p.attach(self.hulls, tcp_to_object)
+            p.set_speed(self.config.carry_speed)
+            try:
+                yield
+            finally:
+                p.detach()
+                p.set_speed(1.0)
+
+        return attached()
+
+    # ------------------------------------------------------------------ the episode, stage by stage
+    def grasp_targets(self, ep: Episode) -> np.ndarray:
+        """End-effector poses of the grasp segment on the new mesh at its pose."""
+        return transfer_grasp_segment(ep.source.grasp_poses, ep.source.object_init, ep.source.affording_point,
+                                      ep.affording_point, ep.object_pose)
+
+    def skill_targets(self, ep: Episode, turn_deg: float = 0.0, ee_in_object: np.ndarray | None = None) -> np.ndarray:
+        """End-effector poses of the skill segment on the new mesh, about the goal turned by ``turn_deg``.
+
+        The skill's end-effector-to-function-point transform comes from the source's grip moved by the
+        affording-point offset, or, once the grip has been measured (``ee_in_object``: the end effector in
+        the object's frame while it holds it), from that measurement.
+        """
+        if ee_in_object is None:
+            ee_to_fun_new = ep.source.ee_to_fun_for(ep.affording_point, ep.function_point)
+        else:
+            ee_to_fun_new = ee_to_function_point(ee_in_object, ep.function_point)
+        reference = ep.goal_pose @ _rot_z(np.radians(turn_deg))
+        return transfer_skill_segment(ep.source.skill_poses, ep.source.ee_to_fun(), ee_to_fun_new, ep.source.goal,
+                                      reference)
+
+    def turns(self, ep: Episode, hand: np.ndarray, ee_in_object: np.ndarray | None) -> list[float]:
+        """The goal's symmetric turns to try for the skill, those needing the least turn of the hand first.
+
+        A goal that looks the same turned about its vertical axis (a cup: any turn; a food block: a half
+        turn) leaves the skill's meaning unchanged when the function point's path is turned with it, so
+        the skill is replayed about whichever turn the hand reaches with the least rotation from where it
+        holds the object -- as a teleoperator pours from the side the teapot already faces.
+        """
+        sym = self.goal_symmetry
+        if sym == "continuous":
+            candidates = list(np.arange(-180.0, 180.0, self.config.turn_step_deg))
+        else:
+            candidates = [float(a) for a in sym]
+        if len(candidates) == 1:
+            return candidates
+        start = self.skill_targets(ep, 0.0, ee_in_object)[0]
+        cost = [_angle(hand, _rot_z(np.radians(a)) @ start) for a in candidates]
+        order = [candidates[i] for i in np.argsort(cost, kind="stable")]
+        return order[: self.config.max_turns]
+
+    def reach(self, ep: Episode) -> tuple[list[PlannedSegment], np.ndarray]:
+        """Transition 0 (the object an obstacle) and the replayed grasp segment; and the last qpos."""
+        p = self.planner
+        object_points = self.object_points_local @ ep.object_pose[:3, :3].T + ep.object_pose[:3, 3]
+        p.detach()
+        p.set_speed(1.0)
+        p.set_obstacles(np.vstack([self.static_points, object_points]))
+        path, method, arms, q0 = self.transition_into("grasp", self.rest_qpos, self.grasp_targets(ep),
+                                                      carrying=False)
+        path = self._settled(path)
+        first = PlannedSegment("transition_0", path, np.full(len(path), ep.source.grasp_gripper[0]), method)
+        arms, grip, factor = self.retime(arms, ep.source.grasp_gripper)
+        return [first, PlannedSegment("grasp", arms, grip, "replay", factor)], self.full_qpos(arms[-1], q0)
+
+    def carry(self, ep: Episode, q: np.ndarray, tcp_to_object: np.ndarray,
+              ee_in_object: np.ndarray | None = None) -> tuple[PlannedSegment, np.ndarray, np.ndarray, float]:
+        """Transition 1 -- lift, then to the skill's first configuration, the object's hulls attached -- and
+        the skill's joint path; returns (transition, skill joint path, qpos at the skill's start, turn)."""
+        p = self.planner
+        p.set_obstacles(self.static_points)
+        with self._carrying(tcp_to_object):
+            lifted = self.fk(q)
+            lifted[2, 3] += self.config.lift_m
+            lift = p.screw(lifted, q, use_env=True)
+            if lift is None:
+                goal = p.ik(lifted, q, use_env=True)
+                if goal is None:
+                    raise PlanError(IK, "no collision-free IK to lift the object")
+                lift, _ = self.transition(q, goal, carrying=True)
+            q = self.full_qpos(lift[-1], q)
+            # every turn by a calm Cartesian path first, then by joint-space planning
+            first_error: PlanError | None = None
+            turns = self.turns(ep, self.fk(q), ee_in_object)
+            for cartesian_only, turn in [(True, t) for t in turns] + [(False, t) for t in turns]:
+                targets = self.skill_targets(ep, turn, ee_in_object)
+                try:
+                    path, method, arms, q_skill = self.transition_into("skill", q, targets, carrying=True,
+                                                                       cartesian_only=cartesian_only)
+                except PlanError as exc:
+                    if not cartesian_only:
+                        first_error = first_error or exc
+                    continue
+                break
+            else:
+                raise first_error or PlanError(IK, "no skill start reachable")
+        both = self._settled(np.vstack([lift, path]))
+        gripper = np.full(len(both), float(ep.source.grasp_gripper[-1]))
+        return PlannedSegment("transition_1", both, gripper, method), arms, q_skill, turn
+
+    def correction(self, ep: Episode, turn: float, q: np.ndarray, tcp_to_object: np.ndarray,
+                   ee_in_object: np.ndarray) -> tuple[PlannedSegment | None, np.ndarray]:
+        """A short carrying move from ``q`` to the skill re-planned for a measured grip (None when already
+        there), and the re-planned skill's joint path."""
+        p = self.planner
+        targets = self.skill_targets(ep, turn, ee_in_object)
+        p.set_obstacles(self.static_points)
+        with self._carrying(tcp_to_object):
+            if np.linalg.norm(self.fk(q)[:3, 3] - targets[0][:3, 3]) < 5e-4:
+                try:
+                    return None, self.ik_chain("skill", targets, q)[0]
+                except PlanError:
+                    pass
+            path, method, arms, _ = self.transition_into("skill", q, targets, carrying=True)
+        path = self._settled(path)
+        gripper = np.full(len(path), float(ep.source.grasp_gripper[-1]))
+        return PlannedSegment("transition_1", path, gripper, "correction_" + method), arms
+
+    def skill(self, ep: Episode, arms: np.ndarray, turn: float = 0.0) -> PlannedSegment:
+        """The replayed skill segment (its joint path from ``carry``), then ``settle_steps`` holding its end."""
+        arms, grip, factor = self.retime(arms, ep.source.skill_gripper)
+        hold = self.config.settle_steps
+        arms = np.vstack([arms, np.repeat(arms[-1:], hold, axis=0)])
+        grip = np.concatenate([grip, np.repeat(grip[-1:], hold)])
+        return PlannedSegment("skill", arms, grip, "replay", factor, turn)
+
+    def plan(self, ep: Episode, seed: int) -> EpisodePlan:
+        """The whole trajectory, open loop: the grip assumed to be where the grasp segment puts it."""
+        self.reseed(seed)
+        segments, q = self.reach(ep)
+        carry, arms, _, turn = self.carry(ep, q, invert(self.fk(q)) @ ep.object_pose)
+        segments += [carry, self.skill(ep, arms, turn)]
+        return EpisodePlan(segments, ep.object_pose, self.dt, dict(self.timings))
+
+    def reseed(self, seed: int) -> None:
+        """Start an episode: the random IK restarts and the seeded RRT draw from generators seeded by
+        ``seed`` (the same seed gives the same paths); IK and transition time are counted afresh."""
+        self.rng = np.random.RandomState(seed % (2**31))
+        self.planner.rng = np.random.RandomState((seed + 1) % (2**31))
+        self.timings = {"ik_s": 0.0, "transition_s": 0.0}
+
+
+@dataclass(frozen=True)
+class Episode:
+    """What one generated trajectory is for: a source, the new mesh's points, its pose, the goal's pose."""
+
+    source: SourceTrajectory
+    affording_point: np.ndarray  #: new mesh, canonical frame
+    function_point: np.ndarray
+    object_pose: np.ndarray  #: T', 4x4
+    goal_pose: np.ndarray  #: 4x4
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.eye(4)
+    out[:2, :2] = [[c, -s], [s, c]]
+    return out
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Rotation angle between two poses' orientations, radians."""
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))

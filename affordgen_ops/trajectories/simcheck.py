@@ -1,0 +1,214 @@
+"""The simulation check: run a generated trajectory in the task's environment and record what happened.
+
+Every generated trajectory is executed on its mesh at its pose (MimicGen and CPGen do this; the paper
+does not say it does). Per control step it records the state the physics reached *before* that step's
+action -- joint positions, TCP pose, finger opening, the object's and the goal's poses, whether the
+gripper holds the object, and the object's contacts with the goal and the table (what the hanging and
+cutting successes depend on) -- so the point-cloud stage later renders what the physics did, not what
+the plan hoped. The task's own success (``sim.success``) decides at the end; an object lost from the
+gripper before the skill ends the episode early, as a task failure that says where.
+
+Closed loop (``PlanConfig.closed_loop``, the default): a grasped object never sits in the hand exactly
+where the plan put it (it pivots about the fingers as it is lifted and carried), and the skill moves the
+function point relative to the goal, so an error in the grip is an error at the function point. As
+MimicGen does per subtask, the run re-measures the grip in the simulator and re-plans from it: once
+when the gripper has closed (the carry and the skill), and again when the carry arrives (the skill,
+with a short corrective move, if the measured grip moves the function point by more than
+``PlanConfig.regrasp_tolerance_m``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from affordgen_ops.sim.scene import TablePose, pose_matrix
+from affordgen_ops.trajectories.plan import Episode, EpisodePlan, EpisodePlanner, PlanError, PlannedSegment
+from affordgen_ops.trajectories.replay import invert
+
+
+@dataclass
+class Execution:
+    """What one run in the simulator gave."""
+
+    success: bool
+    failure_reason: str  #: "" | "ik" | "planning" (a re-plan failed) | "task"
+    detail: str  #: "" on success, else which checks failed or where the object was lost
+    segments: list[PlannedSegment]  #: what was planned and executed, in order
+    actions: np.ndarray  #: (steps, 8) what was sent
+    observed: dict[str, np.ndarray]  #: per-step arrays (see ``OBSERVED``), ``steps`` rows each
+    checks: dict[str, bool] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    simulation_s: float = 0.0  #: stepping the physics and recording
+    planning_s: float = 0.0  #: everything else: replay, IK, transition planning, measuring the grip
+    planner_timings: dict[str, float] = field(default_factory=dict)  #: ik_s and transition_s of the planning
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+
+#: Observed per-step fields and their widths.
+OBSERVED = {"qpos": 9, "ee_pose": 7, "gripper_width": 1, "object_pose": 7, "goal_pose": 7,
+            "grasped": 1, "contact_goal": 1, "contact_table": 1}
+
+
+#: Contact force (N) each finger must press on the object with for the step to count as ``grasped``
+#: (ManiSkill's ``Panda.is_grasping`` threshold).
+GRASP_FORCE_N = 0.5
+
+
+class Recorder:
+    """Collects the observed state of the environment, one call per control step.
+
+    It reads SAPIEN's own poses (position + wxyz quaternion) rather than ManiSkill's batched tensors:
+    the same values, a hundred times cheaper, which matters at hundreds of steps per episode.
+    """
+
+    def __init__(self, env, capacity: int) -> None:
+        u = env.unwrapped
+        self.u = u
+        self.rows = {k: np.zeros((capacity, w), dtype=np.float64) for k, w in OBSERVED.items()}
+        self.n = 0
+        self.articulation = u.agent.robot._objs[0]
+        self.tcp = u.agent.tcp._objs[0]
+        self.object = u.objects[0]._objs[0]
+        self.goal = u.goal._objs[0]
+        self.fingers = (u.agent.finger1_link, u.agent.finger2_link)
+
+    def _force(self, a, b) -> float:
+        return float(np.linalg.norm(self.u.scene.get_pairwise_contact_forces(a, b)[0].cpu().numpy()))
+
+    def __call__(self) -> None:
+        if self.n == len(self.rows["qpos"]):
+            self.rows = {k: np.vstack([v, np.zeros_like(v)]) for k, v in self.rows.items()}
+        u, t, r = self.u, self.n, self.rows
+        qpos = self.articulation.qpos
+        r["qpos"][t] = qpos
+        for key, entity in (("ee_pose", self.tcp), ("object_pose", self.object), ("goal_pose", self.goal)):
+            pose = entity.pose
+            r[key][t, :3] = pose.p
+            r[key][t, 3:] = pose.q
+        r["gripper_width"][t] = qpos[-2] + qpos[-1]
+        obj = u.objects[0]
+        r["grasped"][t] = all(self._force(f, obj) >= GRASP_FORCE_N for f in self.fingers)
+        r["contact_goal"][t] = self._force(obj, u.goal) > 1e-3
+        r["contact_table"][t] = self._force(obj, u.table_scene.table) > 1e-3
+        self.n += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: v[: self.n] for k, v in self.rows.items()}
+
+
+def advance(env, action: np.ndarray) -> None:
+    """One control step of the physics, without computing the observation, reward and success info.
+
+    ``BaseEnv.step`` is ``_step_action`` plus those, which for these tasks costs as much again as the
+    physics (the success check every step); the state reached is the same.
+    """
+    u = env.unwrapped
+    step_action = getattr(u, "_step_action", None)
+    if step_action is None:
+        env.step(action)
+        return
+    step_action(action)
+    u._elapsed_steps += 1
+
+
+def drive_lag_s(env) -> float:
+    """How far (s) the arm's PD joint drives trail a moving target: damping / stiffness."""
+    config = env.unwrapped.agent.controller.controllers["arm"].config
+    stiffness = np.atleast_1d(np.asarray(config.stiffness, dtype=float))
+    damping = np.atleast_1d(np.asarray(config.damping, dtype=float))
+    return float(np.mean(damping / stiffness))
+
+
+class _Run:
+    """Steps the environment through planned segments, recording every step."""
+
+    def __init__(self, env, lead_s: float, capacity: int = 1024) -> None:
+        self.env = env
+        self.u = env.unwrapped
+        self.lead_s = lead_s
+        self.recorder = Recorder(env, capacity)
+        self.segments: list[PlannedSegment] = []
+        self.actions: list[np.ndarray] = []
+        self.seconds = 0.0
+
+    def run(self, segments: list[PlannedSegment]) -> None:
+        import time
+
+        start = time.perf_counter()
+        actions = EpisodePlan(segments, np.eye(4), float(self.u.control_timestep)).actions(self.lead_s)
+        self.segments.extend(segments)
+        self.actions.append(actions)
+        for action in actions:
+            self.recorder()
+            advance(self.env, action)
+        self.seconds += time.perf_counter() - start
+
+    def holding(self) -> bool:
+        return bool(self.u.is_grasping())
+
+    def grip(self) -> np.ndarray:
+        """The object's pose in the TCP's frame, as the simulator has it now."""
+        tcp, obj = self.recorder.tcp.pose, self.recorder.object.pose
+        return invert(pose_matrix(tcp.p, tcp.q)) @ pose_matrix(obj.p, obj.q)
+
+    def result(self, success: bool, reason: str, detail: str, verdict=None, planning_s: float = 0.0,
+               planner_timings: dict[str, float] | None = None) -> Execution:
+        actions = np.vstack(self.actions) if self.actions else np.zeros((0, 8), np.float32)
+        return Execution(success, reason, detail, self.segments, actions, self.recorder.arrays(),
+                         dict(verdict.checks) if verdict else {}, dict(verdict.metrics) if verdict else {},
+                         self.seconds, planning_s, dict(planner_timings or {}))
+
+
+def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose, seed: int,
+                lead_s: float = 0.0, fresh_scene: bool = True) -> Execution:
+    """Plan and run one episode on the object at ``pose``: closed loop if ``planner.config.closed_loop``.
+
+    ``fresh_scene`` rebuilds the simulator's scene first (0.3-0.7 s): PhysX carries contact state from one
+    episode into the next, so without it the same episode run after a different one can grasp a
+    fraction of a millimetre differently and end differently; with it, an episode's outcome depends on
+    its seed alone. A failed (re-)plan ends the run with reason ``ik`` or ``planning`` and the steps run
+    so far.
+    """
+    import time
+
+    start = time.perf_counter()
+    config = planner.config
+    planner.reseed(seed)
+    env.reset(seed=seed, options={"object_pose": pose, "reconfigure": fresh_scene})
+    run = _Run(env, lead_s)
+
+    def finish(success: bool, reason: str, detail: str, verdict=None) -> Execution:
+        return run.result(success, reason, detail, verdict, time.perf_counter() - start - run.seconds,
+                          planner.timings)
+
+    try:
+        segments, q = planner.reach(episode)
+        run.run(segments)
+        if not run.holding():
+            return finish(False, "task", "the gripper closed but does not hold the object")
+        grip = run.grip() if config.closed_loop else invert(planner.fk(q)) @ episode.object_pose
+        carry, arms, q, turn = planner.carry(episode, q, grip, invert(grip) if config.closed_loop else None)
+        run.run([carry])
+        if not run.holding():
+            return finish(False, "task", "the object left the gripper during transition_1")
+        if config.closed_loop:
+            measured = run.grip()
+            point = np.r_[episode.function_point, 1.0]
+            if np.linalg.norm((measured @ point)[:3] - (grip @ point)[:3]) > config.regrasp_tolerance_m:
+                try:
+                    fix, arms = planner.correction(episode, turn, q, measured, invert(measured))
+                except PlanError:
+                    fix = None  # the skill as planned at the grasp: a grip error, no worse than open loop
+                if fix is not None:
+                    run.run([fix])
+        run.run([planner.skill(episode, arms, turn)])
+    except PlanError as failure:
+        return finish(False, failure.reason, failure.detail)
+    verdict = run.u.evaluate_state()
+    detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
+    return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)

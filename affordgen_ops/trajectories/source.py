@@ -1,0 +1,281 @@
+"""The source demonstration as generation reads it: its segments, its commanded poses, its frames.
+
+From a recorded demonstration (``demos.read_demo``) and its annotations (grasp time, skill segment,
+affording and function points) this module derives what the replay formulas need:
+
+- the **grasp segment** ``[approach_start, grasp_end]``: from where the end effector last rested before
+  closing in on the object (the pre-grasp) through the gripper's closing, up to the moment it starts
+  lifting. The lift itself is left to the planned transition: it is a free motion in the world (up),
+  which in the object's frame would point sideways for an object turned by a cross-category alignment;
+- the **transitions**: before the grasp segment (from the robot's start) and between the grasp and the
+  skill; both are re-planned for every new mesh and pose, so nothing of the source's is kept;
+- the **skill segment** ``[skill_start, skill_end)``, as annotated.
+
+End-effector poses are the *commanded* ones (forward kinematics of the joint targets the demonstration
+sent), not the measured ones: a replay commands joint targets too, so commanded maps onto commanded, and
+any tracking lag of the source is reproduced rather than added twice.
+
+Cross-category tasks replay a demonstration recorded on another category (mug pouring from teapot
+pouring): the source object's frame is turned into the target category's canonical frame by the task's
+``source_alignment`` (``conventions.TaskSpec``), the same turn ``task_source.TaskSource`` applies to the
+source mesh and its points, so every pose and point here is in the target category's terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from affordgen_ops.conventions import TASKS, TaskSpec
+from affordgen_ops.demos import Demo, DemoError, read_demo
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.trajectories.replay import ee_to_function_point, invert, translate_local
+
+#: The end effector counts as resting when its commanded position moves less than this per control step.
+REST_STEP_M = 0.0015
+#: The pre-grasp is at least this far from the grasp pose, and at most ``MAX_APPROACH_M``.
+MIN_APPROACH_M = 0.03
+MAX_APPROACH_M = 0.15
+#: Without a rest in that band, the approach starts where the end effector was this far from the grasp.
+FALLBACK_APPROACH_M = 0.08
+#: After the grasp, the lift starts once the commanded position has left the grasp pose by this much.
+LIFT_START_M = 0.003
+
+
+@dataclass(frozen=True)
+class SegmentBounds:
+    """Control steps of a source demonstration's segments."""
+
+    approach_start: int  #: first step of the grasp segment (the pre-grasp)
+    grasp_step: int  #: the grasp time (gripper starts closing), from the demonstration's annotations
+    grasp_end: int  #: last step of the grasp segment (closed, not yet lifting); inclusive
+    skill_start: int
+    skill_end: int  #: exclusive
+
+    def to_json(self) -> dict[str, int]:
+        return dict(vars(self))
+
+
+def table_pose_matrix(pose: np.ndarray) -> np.ndarray:
+    """``pose`` reduced to a pose resting on the table: its x, y and yaw kept, z = 0, no tilt.
+
+    The source object's initial frame is taken this way so that the few millimetres it settles and the
+    tiny tilt it rests with do not end up in every generated trajectory.
+    """
+    pose = np.asarray(pose, dtype=float)
+    yaw = np.arctan2(pose[1, 0], pose[0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.eye(4)
+    out[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    out[:2, 3] = pose[:2, 3]
+    return out
+
+
+def split_segments(ee_world: np.ndarray, object_init: np.ndarray, grasp_step: int, skill_start: int,
+                   skill_end: int) -> SegmentBounds:
+    """Where the grasp segment starts and ends, from the commanded end-effector poses.
+
+    The approach starts at the latest rest of the end effector that lies between ``MIN_APPROACH_M`` and
+    ``MAX_APPROACH_M`` from the grasp pose (in the object's frame), else where it was last
+    ``FALLBACK_APPROACH_M`` away; the segment ends just before the end effector leaves the grasp pose.
+    """
+    n = len(ee_world)
+    if not 0 < grasp_step < skill_start < skill_end <= n:
+        raise AffordGenError(f"segments out of order: grasp {grasp_step}, skill [{skill_start}, {skill_end}) "
+                             f"in {n} steps")
+    local = invert(object_init) @ np.asarray(ee_world, dtype=float)
+    positions = local[:, :3, 3]
+    distance = np.linalg.norm(positions - positions[grasp_step], axis=1)
+    step = np.r_[np.linalg.norm(np.diff(positions, axis=0), axis=1), np.inf]
+    before = np.arange(grasp_step)
+    resting = before[(step[before] < REST_STEP_M) & (distance[before] >= MIN_APPROACH_M)
+                     & (distance[before] <= MAX_APPROACH_M)]
+    if len(resting):
+        approach = int(resting[-1])
+    else:
+        far = before[distance[before] >= FALLBACK_APPROACH_M]
+        approach = int(far[-1]) if len(far) else 0
+    after = np.arange(grasp_step + 1, skill_start)
+    moving = after[distance[after] > LIFT_START_M]
+    grasp_end = int(moving[0]) - 1 if len(moving) else skill_start - 1
+    grasp_end = max(grasp_end, grasp_step)
+    return SegmentBounds(approach, grasp_step, grasp_end, skill_start, skill_end)
+
+
+@dataclass
+class SourceTrajectory:
+    """One source demonstration, ready to be replayed on new meshes (every frame in target terms)."""
+
+    path: Path
+    task: str  #: the task being generated
+    demo_task: str  #: the task the demonstration was recorded in (differs for cross-category tasks)
+    bounds: SegmentBounds
+    ee: np.ndarray  #: (T, 4, 4) commanded TCP poses, world
+    gripper: np.ndarray  #: (T,) gripper command (+1 open, -1 closed)
+    object_init: np.ndarray  #: 4x4, the object's (aligned) frame resting on the table when grasped
+    object_at_skill: np.ndarray  #: 4x4, the object's (aligned) frame, measured, when the skill starts
+    goal: np.ndarray  #: 4x4, the goal object's pose when the skill starts
+    affording_point: np.ndarray  #: aligned object frame
+    function_point: np.ndarray
+
+    @property
+    def grasp_poses(self) -> np.ndarray:
+        b = self.bounds
+        return self.ee[b.approach_start : b.grasp_end + 1]
+
+    @property
+    def grasp_gripper(self) -> np.ndarray:
+        b = self.bounds
+        return self.gripper[b.approach_start : b.grasp_end + 1]
+
+    @property
+    def skill_poses(self) -> np.ndarray:
+        b = self.bounds
+        return self.ee[b.skill_start : b.skill_end]
+
+    @property
+    def skill_gripper(self) -> np.ndarray:
+        b = self.bounds
+        return self.gripper[b.skill_start : b.skill_end]
+
+    def ee_in_hand(self) -> np.ndarray:
+        """The end effector in the object's frame while it holds it (measured when the skill starts)."""
+        return invert(self.object_at_skill) @ self.ee[self.bounds.skill_start]
+
+    def ee_to_fun(self) -> np.ndarray:
+        """``T_ee^fun`` of the source: its function point seen from its end effector during the skill."""
+        return ee_to_function_point(self.ee_in_hand(), self.function_point)
+
+    def ee_to_fun_for(self, affording_point: np.ndarray, function_point: np.ndarray) -> np.ndarray:
+        """``T_ee^fun'`` of a new mesh: the same grip moved by the affording-point offset, its own function point."""
+        in_hand = translate_local(self.ee_in_hand(), np.asarray(affording_point) - self.affording_point)
+        return ee_to_function_point(in_hand, function_point)
+
+
+def demo_task_for(task: TaskSpec) -> str:
+    """The task whose demonstrations a task replays: itself, or for a cross-category task the in-category
+    task of its source category acting on the same goal (mug-pour: teapot-pour)."""
+    if task.source_category == task.category:
+        return task.name
+    for other in TASKS.values():
+        if other.category == task.source_category and other.source_category == other.category \
+                and other.goal_category == task.goal_category:
+            return other.name
+    raise AffordGenError(f"{task.name}: no in-category task of {task.source_category} acting on {task.goal_category}")
+
+
+def alignment_matrix(task: TaskSpec) -> np.ndarray:
+    """4x4 of ``task.source_alignment``."""
+    out = np.eye(4)
+    out[:3, :3] = np.asarray(task.source_alignment, dtype=float)
+    return out
+
+
+def prepare_source(demo: Demo, task: TaskSpec, fk, path: Path | str = "demo") -> SourceTrajectory:
+    """A demonstration as a ``SourceTrajectory`` of ``task`` (``fk(arm_qpos) -> 4x4`` gives commanded poses).
+
+    Raises ``DemoError`` naming the file when the demonstration cannot seed generation: no annotations,
+    recorded in another task than ``task`` replays, or segments that do not fit.
+    """
+    path = Path(path)
+    expected = demo_task_for(task)
+    if demo.task != expected:
+        raise DemoError(path, f"recorded in {demo.task}, but {task.name} replays {expected} demonstrations")
+    ann = demo.annotations
+    if ann is None:
+        raise DemoError(path, "no annotations (grasp time, skill segment, affording and function points)")
+    seg = ann.segments[0]
+    if seg.object_index != 0:
+        raise DemoError(path, "only single-object demonstrations are replayed (the first segment grasps object "
+                              f"{seg.object_index})")
+    align = alignment_matrix(task)
+    unalign = invert(align)
+    ee = np.stack([fk(q[:7]) for q in demo.action])
+    object_init = table_pose_matrix(demo.object_matrix(seg.grasp_step)) @ unalign
+    try:
+        bounds = split_segments(ee, object_init, seg.grasp_step, seg.skill_start, seg.skill_end)
+    except AffordGenError as exc:
+        raise DemoError(path, str(exc)) from None
+    return SourceTrajectory(
+        path=path, task=task.name, demo_task=demo.task, bounds=bounds, ee=ee,
+        gripper=np.asarray(demo.gripper_command, dtype=float),
+        object_init=object_init, object_at_skill=demo.object_matrix(seg.skill_start) @ unalign,
+        goal=_pose_matrix(demo.goal_pose[seg.skill_start]),
+        affording_point=align[:3, :3] @ np.asarray(ann.affording_point, dtype=float),
+        function_point=align[:3, :3] @ np.asarray(ann.function_point, dtype=float),
+    )
+
+
+def _pose_matrix(pq: np.ndarray) -> np.ndarray:
+    from affordgen_ops.sim.scene import pose_matrix
+
+    return pose_matrix(pq[:3], pq[3:])
+
+
+def load_source(path: Path, task: TaskSpec, fk) -> SourceTrajectory:
+    return prepare_source(read_demo(path), task, fk, path)
+
+
+# --------------------------------------------------------------------------------------------
+# Recording source demonstrations with the task's scripted expert
+# --------------------------------------------------------------------------------------------
+
+
+def usable_demo(path: Path) -> bool:
+    """Whether a demonstration file can seed generation: successful and annotated (``record_source_demos``
+    also keeps its failed episodes, without annotations)."""
+    try:
+        demo = read_demo(path)
+    except DemoError:
+        return False
+    return demo.annotations is not None and demo.success is not False
+
+
+def record_source_demo(task_name: str, source_dir: Path, seed: int = 0, episodes: int = 3,
+                       tries: int = 8) -> list[Path]:
+    """Record up to ``episodes`` successful source demonstrations of ``task_name`` into ``<source_dir>/demos/``.
+
+    The expert (``experts.record_source_demos``) runs in the task's demonstration task (``demo_task_for``:
+    teapot-pour for mug-pour) on the task's source mesh, one seed at a time from ``seed`` for at most
+    ``tries`` seeds; failed episodes (and episodes the recorder cannot annotate) are skipped. Point
+    clouds are left out: generation does not read them.
+    """
+    import shutil
+    import tempfile
+
+    from affordgen_ops.experts import record_source_demos
+    from affordgen_ops.task_source import DEMOS_DIR, read_task_source
+
+    spec = TASKS[task_name]
+    demo_task = demo_task_for(spec)
+    source = read_task_source(Path(source_dir))
+    keypoints = {k: v.tolist() for k, v in source.canonical.keypoints.items()}
+    out = Path(source_dir) / DEMOS_DIR
+    kept: list[Path] = []
+    failures: list[str] = []
+    for s in range(seed, seed + tries):
+        if len(kept) >= episodes:
+            break
+        with tempfile.TemporaryDirectory(dir=Path(source_dir)) as tmp:
+            try:
+                summary = record_source_demos(demo_task, mesh_path=source.canonical.mesh_path, keypoints=keypoints,
+                                              episodes=1, seed=s, out_dir=Path(tmp) / "episodes", point_cloud=False)
+            except AffordGenError as exc:
+                failures.append(f"seed {s}: {exc}")
+                continue
+            episode = summary["episodes"][0]
+            if not (episode["success"] and episode["demo"]) or not usable_demo(Path(tmp) / "episodes" /
+                                                                               Path(episode["demo"]).name):
+                failures.append(f"seed {s}: {episode['failure'] or 'not annotated'}")
+                continue
+            name = Path(episode["demo"]).name
+            out.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(tmp) / "episodes" / name, out / f".{name}.tmp")
+            (out / f".{name}.tmp").replace(out / name)
+            kept.append(out / name)
+    if not kept:
+        raise AffordGenError(f"{task_name}: the {demo_task} expert gave no usable demonstration in {tries} seeds on "
+                             f"{source.canonical.key} ({'; '.join(failures[:3])})")
+    return kept
