@@ -7,6 +7,7 @@ expert episode in the simulator (software Vulkan) and reads it back.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -190,10 +191,34 @@ def test_tasks_know_their_points():
         assert spec.affording_point and spec.function_point
 
 
+# ------------------------------------------------------------------------------------------ command line
+def test_cli_import_and_show(tmp_path: Path, capsys):
+    from affordgen_ops.cli import main
+
+    src = write_demo(synthetic_demo(), tmp_path / "mine.mcap")
+    notes = write_annotations(tmp_path, skill_segments=[[30, 44]])
+    out = tmp_path / "imported.mcap"
+    assert main(["demo", "import", str(src), "--annotations", str(notes), "--out", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["annotations"]["segments"][0]["grasp_step"] == 20
+    assert main(["demo", "show", str(out), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["num_steps"] == 60 and shown["task"] == "mug-hang" and shown["points_per_frame"] == 32
+
+
+def test_cli_reports_bad_annotations_in_one_line(tmp_path: Path, capsys):
+    from affordgen_ops.cli import main
+
+    src = write_demo(synthetic_demo(), tmp_path / "mine.mcap")
+    notes = write_annotations(tmp_path, skill_segments=[[5, 44]])
+    assert main(["demo", "import", str(src), "--annotations", str(notes), "--out", str(tmp_path / "o.mcap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "annotations.json" in err and "not after the grasp" in err
+    assert not (tmp_path / "o.mcap").exists()
+
+
 # ------------------------------------------------------------------------------------------ recorded by the expert
 @pytest.mark.sim
-@pytest.mark.xfail(reason="open (issue 3): the knife-cut expert episode's detected grasp step does not yet match "
-                   "its annotation; the recording itself round-trips", strict=False)
 def test_expert_demo_round_trip(tmp_path: Path):
     """One real knife-cut episode by the expert, recorded with point clouds, read back through ``read_demo``."""
     from affordgen_ops.demos import detect_grasps
@@ -226,3 +251,26 @@ def test_expert_demo_round_trip(tmp_path: Path):
     # the object moves with the hand after the grasp and lies still before it
     assert np.ptp(demo.object_pose[: ann.grasp_step, 0, :3], axis=0).max() < 0.005
     assert np.linalg.norm(demo.object_pose[-1, 0, :3] - demo.object_pose[0, 0, :3]) > 0.1
+
+    # the same episode as a ManiSkill trajectory file (what RecordEpisode writes), imported as a user's demo
+    import h5py
+
+    from affordgen_ops.demos import demo_from_maniskill_h5
+
+    n = ann.skill_end
+    h5 = tmp_path / "user_traj.h5"
+    with h5py.File(h5, "w") as fh:
+        traj = fh.create_group("traj_0")
+        root = np.tile([-0.615, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0] + [0.0] * 6, (n, 1))
+        traj["env_states/articulations/panda"] = np.hstack([root, demo.qpos[:n], demo.qvel[:n]]).astype(np.float32)
+        traj["env_states/actors/object_0"] = np.hstack([demo.object_pose[:n, 0], np.zeros((n, 6))]).astype(np.float32)
+        traj["actions"] = demo.action[:n].astype(np.float32)
+    replayed = demo_from_maniskill_h5(h5, "knife-cut", knife, point_cloud=False)
+    np.testing.assert_allclose(replayed.gripper_width, demo.gripper_width[:n], atol=1e-5)
+    notes = tmp_path / "user_annotations.json"
+    notes.write_text(json.dumps({"task": "knife-cut", "skill_segments": [[ann.skill_start, n]],
+                                 "affording_point": "handle_center", "function_point": "blade_edge_mid"}))
+    imported = apply_user_annotations(replayed, notes, {k: v.tolist() for k, v in knife.keypoints.items()})
+    assert imported.annotations.grasp_step == ann.grasp_step
+    with pytest.raises(DemoError, match=re.escape("user_traj.h5: no 'traj_3' trajectory")):
+        demo_from_maniskill_h5(h5, "knife-cut", knife, episode=3)

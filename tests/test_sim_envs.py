@@ -219,3 +219,17 @@ def test_pose_helpers_round_trip():
     p, q = matrix_to_pq(m)
     np.testing.assert_allclose(pose_matrix(p, q), m, atol=1e-12)
     assert TablePose.from_matrix(m).yaw_deg == pytest.approx(37.0)
+
+
+def test_pointcloud_observations(asset_dir):
+    from affordgen_ops.sim import make_env
+
+    env = make_env("knife-cut", fixture_asset("knife", asset_dir, FAST), obs_mode="pointcloud")
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs["pointcloud"]["xyz"].shape == (1, cam.NUM_POINTS, 3)
+        assert obs["pointcloud"]["segment"].shape == (1, cam.NUM_POINTS)
+        obs, *_ = env.step(env.action_space.sample() * 0)
+        assert obs["pointcloud"]["xyz"].shape == (1, cam.NUM_POINTS, 3) and "qpos" in obs["agent"]
+    finally:
+        env.close()

@@ -18,7 +18,7 @@ import numpy as np
 from affordgen_ops.conventions import TASKS
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.experts.base import Expert, ExpertResult
-from affordgen_ops.experts.planning import DEFAULT_PLANNING, PlanningConfig
+from affordgen_ops.experts.planning import EXPERT_PLANNING, PlanningConfig
 
 #: The expert class of each task, as "module:Class" under affordgen_ops.experts.
 EXPERTS: dict[str, str] = {
@@ -44,7 +44,7 @@ def run_episode(
     seed: int,
     object_poses: list | None = None,
     on_step=None,
-    config: PlanningConfig = DEFAULT_PLANNING,
+    config: PlanningConfig = EXPERT_PLANNING,
     max_steps: int = 1500,
 ) -> ExpertResult:
     """Reset ``env`` (to ``seed``'s sampled poses, or to ``object_poses``) and play its task's expert.

@@ -19,7 +19,7 @@ import numpy as np
 import trimesh
 
 from affordgen_ops.experts.planning import (
-    DEFAULT_PLANNING,
+    EXPERT_PLANNING,
     GRIPPER_CLOSED,
     GRIPPER_OPEN,
     ArmPlanner,
@@ -125,11 +125,12 @@ class Expert:
     LIFT_M = 0.10
     CLOSE_STEPS = 10
     CARRY_SPEED = 0.6  #: fraction of the planner's joint speed while holding an object
+    JOINT_MARGIN = 0.15  #: radians from every joint limit that make a grasp's IK chain comfortable
 
     def __init__(
         self,
         env,
-        config: PlanningConfig = DEFAULT_PLANNING,
+        config: PlanningConfig = EXPERT_PLANNING,
         on_step: Callable[[object, np.ndarray], None] | None = None,
         max_steps: int = 1500,
     ) -> None:
@@ -173,6 +174,18 @@ class Expert:
         self.runner.follow(path, settle_steps=settle)
         if check_hold:
             self._check_hold(self.planner.last_method)
+
+    def move_to_qpos(self, goal_q: np.ndarray, use_env: bool = True) -> None:
+        """A collision-aware joint-space move to configuration ``goal_q`` (a joint line, else RRT-Connect)."""
+        here = self.planner.current_qpos()
+        for method in (self.planner.joint_line, self.planner.seeded_rrt, self.planner.rrt):
+            path = method(goal_q, here, use_env)
+            if path is not None:
+                self.planner.last_method = method.__name__
+                self.runner.follow(path, settle_steps=2)
+                self._check_hold(method.__name__)
+                return
+        raise PlanningError("no collision-free joint path to the planned configuration")
 
     def _check_hold(self, what: str) -> None:
         if self.holding is not None and not self.u.is_grasping(self.holding):
@@ -218,11 +231,13 @@ class Expert:
         return []
 
     def choose_grasp(self, i: int = 0) -> np.ndarray:
-        """The grasp (world TCP pose) from which the whole script is reachable, with the most joint-limit margin.
+        """The grasp (world TCP pose) from which the whole script is reachable.
 
         Each candidate is followed through IK the way the motions will go -- pregrasp, grasp, lift, the
         skill's poses, each seeded by the previous solution -- because which of the two finger orders
-        works is often decided only at the skill's end (a wrist joint at its limit).
+        works is often decided only at the skill's end (a wrist joint at its limit). Candidates come in
+        order of preference (the steadiest grasp first); the first whose IK chain keeps every joint
+        ``JOINT_MARGIN`` from its limits wins, else the feasible one with the most margin.
         """
         obj = self.u.object_matrix(i)
         with_object, without = self.static_points(), self.static_points(exclude=(i,))
@@ -237,11 +252,8 @@ class Expert:
                 continue
             self.planner.set_obstacles(without)
             q_grasp = self.planner.ik(world, q_pre)
-            q_lift = (
-                None
-                if q_grasp is None
-                else self.planner.ik(translate(world, [0, 0, self.LIFT_M]), q_grasp, use_env=False)
-            )
+            lift = translate(world, [0, 0, self.LIFT_M])
+            q_lift = None if q_grasp is None else self.planner.ik(lift, q_grasp, use_env=False)
             if q_lift is None:
                 continue
             skill = self.skill_check(np.linalg.inv(local), q_lift)
@@ -249,6 +261,9 @@ class Expert:
                 continue
             chain = np.array([q[self.planner.arm_idx] for q in [q_pre, q_grasp, q_lift, *skill]])
             margin = float(np.min(np.minimum(chain - lo, hi - chain)))
+            if margin >= self.JOINT_MARGIN:
+                best = (margin, world)
+                break
             if best is None or margin > best[0]:
                 best = (margin, world)
         self.planner.set_obstacles(with_object)

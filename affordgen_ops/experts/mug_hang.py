@@ -99,7 +99,17 @@ class HangExpert(Expert):
         waypoints = self.thread_waypoints()
         self.planner.set_obstacles(self.static_points(exclude=(0,)))
         self.transit(self.object_pose_at(waypoints[0], side) @ np.linalg.inv(in_hand))
-        hand = np.linalg.inv(self.tcp_to_object())  # re-measured: the grip may have shifted on the way
+        # The grip may have shifted on the way (a long swing of the arm turns the mug in the fingers a
+        # little), and the threading planned for the old grip may no longer be reachable: plan it again
+        # for the grip as it is, and if that needs the other side of the prong, go there first.
+        regrip = self.thread_plan(self.tcp_to_object(), self.planner.current_qpos())
+        if regrip is None:
+            raise PlanningError("no reachable pose to thread the handle onto the prong with the grip as it is")
+        self.planner.set_obstacles(self.static_points(exclude=(0,)))
+        if regrip[0] != side:
+            side = regrip[0]
+            self.transit(self.object_pose_at(waypoints[0], side) @ np.linalg.inv(self.tcp_to_object()))
+        hand = np.linalg.inv(self.tcp_to_object())
         self.move(self.object_pose_at(waypoints[0], side) @ hand, methods=("screw", "line"), settle=2)
         self.mark_skill_start()
         hand = np.linalg.inv(self.tcp_to_object())

@@ -40,9 +40,31 @@ class PlanningConfig:
     rrt_time_s: float = 2.0
     rrt_iterations: int = 1500  #: of the seeded RRT-Connect tried before OMPL's
     point_radius_m: float = 0.004  #: collision radius of every obstacle point
+    #: Also keep the grasped object off the arm's own links (base to wrist). In probes a joint-space
+    #: motion swept the forearm through a carried teapot and knocked it out of the fingers.
+    check_arm_links: bool = False
 
 
 DEFAULT_PLANNING = PlanningConfig()
+#: What the experts plan with.
+EXPERT_PLANNING = PlanningConfig(check_arm_links=True)
+#: Links whose surfaces must stay out of a grasped object (the hand and fingers are meant to touch it).
+ARM_LINKS = tuple(f"panda_link{i}" for i in range(8))
+
+
+def _pose7_matrix(pq) -> np.ndarray:
+    """4x4 of [x, y, z, qw, qx, qy, qz], in plain numpy (called per link per checked configuration)."""
+    x, y, z, w, i, j, k = (float(v) for v in pq)
+    n = w * w + i * i + j * j + k * k
+    s = 2.0 / n if n > 0 else 0.0
+    return np.array(
+        [
+            [1 - s * (j * j + k * k), s * (i * j - k * w), s * (i * k + j * w), x],
+            [s * (i * j + k * w), 1 - s * (i * i + k * k), s * (j * k - i * w), y],
+            [s * (i * k - j * w), s * (j * k + i * w), 1 - s * (i * i + j * j), z],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def pose7(matrix: np.ndarray) -> np.ndarray:
@@ -59,7 +81,7 @@ def surface_points(mesh: trimesh.Trimesh, transform: np.ndarray, spacing: float 
 
 
 def collision_meshes(actor) -> list[trimesh.Trimesh]:
-    """An actor's collision shapes as meshes in its own frame.
+    """An actor's (or link's) collision shapes as meshes in its own frame.
 
     ManiSkill's ``get_component_meshes`` builds cylinders along z, but PhysX's lie along their local x;
     this one builds each shape where PhysX has it.
@@ -68,7 +90,12 @@ def collision_meshes(actor) -> list[trimesh.Trimesh]:
 
     from affordgen_ops.sim.scene import pose_matrix
 
-    body = actor._objs[0].find_component_by_type(physx.PhysxRigidBaseComponent)
+    first = actor._objs[0]
+    body = (
+        first
+        if isinstance(first, physx.PhysxRigidBaseComponent)
+        else first.find_component_by_type(physx.PhysxRigidBaseComponent)
+    )
     x_from_z = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
     out = []
     for shape in body.collision_shapes:
@@ -131,6 +158,8 @@ class ArmPlanner:
         self.obstacles = np.zeros((0, 3))
         self._tree = None
         self.attached = False
+        self._base = actor_matrix(robot)  # the robot's base does not move
+        self._arm_points: list | None = None  # built on first use (check_arm_links)
         self.log: list[tuple[str, int, float]] = []  #: (method, steps, largest joint change) per planned move
         self.last_method = ""
 
@@ -173,28 +202,67 @@ class ArmPlanner:
         self.attached = False
 
     def attached_collides(self, arm_q: np.ndarray) -> bool:
-        if not self.attached or self._tree is None:
+        if not self.attached:
             return False
-        obj = self.fk(arm_q) @ self._tcp_to_object
-        center = obj[:3, :3] @ self._attached_center + obj[:3, 3]
-        near = self._tree.query_ball_point(center, self._attached_radius + self.config.point_radius_m)
-        if not near:
-            return False
-        local = (self.obstacles[near] - obj[:3, 3]) @ obj[:3, :3]
         margin = self.config.point_radius_m
-        return any(bool(np.any(np.all(local @ n.T - d <= margin, axis=1))) for n, d in self._hull_planes)
+        if self._tree is not None:
+            obj = self.fk(arm_q) @ self._tcp_to_object
+            center = obj[:3, :3] @ self._attached_center + obj[:3, 3]
+            near = self._tree.query_ball_point(center, self._attached_radius + margin)
+            if near:
+                local = (self.obstacles[near] - obj[:3, 3]) @ obj[:3, :3]
+                if any(bool(np.any(np.all(local @ n.T - d <= margin, axis=1))) for n, d in self._hull_planes):
+                    return True
+        return self.config.check_arm_links and self._object_hits_arm(arm_q)
+
+    def _arm_link_points(self) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
+        """(pinocchio link index, surface points in the link's frame, their centre, radius) per arm link."""
+        out = []
+        for link in self.env.agent.robot.links:
+            name = link.get_name()
+            meshes = collision_meshes(link) if name in ARM_LINKS else []
+            if not meshes:
+                continue
+            points = surface_points(trimesh.util.concatenate(meshes), np.eye(4), 0.015)
+            centre = points.mean(axis=0)
+            out.append(
+                (
+                    self.planner.link_name_2_idx[name],
+                    points,
+                    centre,
+                    float(np.linalg.norm(points - centre, axis=1).max()),
+                )
+            )
+        return out
+
+    def _object_hits_arm(self, arm_q: np.ndarray) -> bool:
+        """Whether an arm link's surface point lies inside the attached object's hulls, grown by the margin."""
+        if self._arm_points is None:
+            self._arm_points = self._arm_link_points()
+        model = self.planner.pinocchio_model
+        model.compute_forward_kinematics(self.planner.pad_qpos(np.array(arm_q, dtype=float)))
+        tcp = self._base @ _pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
+        obj = tcp @ self._tcp_to_object
+        obj_centre = obj[:3, :3] @ self._attached_center + obj[:3, 3]
+        margin = self.config.point_radius_m
+        for index, points, centre, radius in self._arm_points:
+            link = self._base @ _pose7_matrix(model.get_link_pose(index))
+            if (
+                np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre)
+                > radius + self._attached_radius + margin
+            ):
+                continue
+            local = (points @ link[:3, :3].T + link[:3, 3] - obj[:3, 3]) @ obj[:3, :3]
+            if any(bool(np.any(np.all(local @ n.T - d <= margin, axis=1))) for n, d in self._hull_planes):
+                return True
+        return False
 
     # ------------------------------------------------------------------ kinematics
     def fk(self, qpos: np.ndarray) -> np.ndarray:
         """World pose of the TCP at ``qpos`` (full 9-vector or 7 arm joints)."""
-        from affordgen_ops.sim.scene import pose_matrix
-
-        q = self.planner.pad_qpos(np.array(qpos, dtype=float))
         model = self.planner.pinocchio_model
-        model.compute_forward_kinematics(q)
-        local = np.asarray(model.get_link_pose(self.planner.move_group_link_id))
-        base = actor_matrix(self.env.agent.robot)
-        return base @ pose_matrix(local[:3], local[3:])
+        model.compute_forward_kinematics(self.planner.pad_qpos(np.array(qpos, dtype=float)))
+        return self._base @ _pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
 
     def _in_collision(self, arm_q: np.ndarray, use_env: bool) -> bool:
         world = self.planner.planning_world
@@ -274,6 +342,30 @@ class ArmPlanner:
         if any(self._in_collision(q, use_env) for q in line[1:]):
             return None
         return self._timed(line)
+
+    def through(self, waypoints: list[np.ndarray], qpos: np.ndarray, use_env: bool = True) -> np.ndarray:
+        """One timed joint path from ``qpos`` through IK ``waypoints`` (full or arm qpos), without stops.
+
+        For a Cartesian skill already solved as a chain of nearby IK solutions: following the chain keeps
+        one IK branch, where planning each pose on its own may jump to another mid-skill (a wrist swinging
+        round with the object in hand). Each leg is a joint line, checked for collisions.
+        """
+        legs = [np.asarray(qpos, dtype=float)[self.arm_idx]]
+        legs += [np.asarray(q, dtype=float)[self.arm_idx] if len(q) > len(self.arm_idx) else q for q in waypoints]
+        dense = [legs[0]]
+        for a, b in itertools.pairwise(legs):
+            n = max(1, int(np.ceil(np.abs(b - a).max() / self.config.joint_step_rad)))
+            for k in range(1, n + 1):
+                q = a + (b - a) * k / n
+                if self._in_collision(q, use_env):
+                    raise PlanningError(
+                        f"the skill's joint path collides near TCP at {np.round(self.fk(q)[:3, 3], 3).tolist()}"
+                    )
+                dense.append(q)
+        path = self._timed(np.array(dense))
+        self.last_method = "chain"
+        self.log.append(("chain", len(path), float(np.abs(path[-1] - legs[0]).max())))
+        return path
 
     def seeded_rrt(self, goal_q: np.ndarray, qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
         """RRT-Connect in joint space with this planner's seeded generator and mplib's collision checks.

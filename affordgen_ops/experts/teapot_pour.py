@@ -4,8 +4,10 @@
    closes across the bar at the affording point (``handle_grip``; the bar's centre from the mesh).
 2. Transition: lift, then a collision-aware move to a pose upright beside the cup, the pour
    direction (object axis toward the function point) pointing at the cup.
-3. Skill: a screw motion tilts the teapot 45 degrees about the horizontal axis across the pour
-   direction, ending with the function point (``spout_tip``) 5 cm above the cup's opening; hold.
+3. Skill: the teapot tilts 45 degrees about the horizontal axis across the pour direction, in nine
+   5-degree poses solved as one chain of nearby IK solutions and followed as one joint path (so the
+   arm never changes IK branch with the teapot tilted), ending with the function point
+   (``spout_tip``) 6 cm above the cup's opening; hold.
 
 Mug pouring (``mug_pour.py``) is this expert with the mug's ``pour_lip`` as the function point.
 """
@@ -49,7 +51,10 @@ class PourExpert(Expert):
     HEIGHT_ABOVE_RIM_M = 0.06
     PRE_POUR_RAISE_M = 0.06
     INSET = 0.0  #: the function point's target, as a fraction of the rim radius back from the cup's centre
+    MAX_REACH_M = 0.7  #: horizontal TCP distance from the robot's base preferred for the pour
     HOLD_STEPS = 15
+    POUR_STEPS = 9  #: poses along the tilt (5 degrees apart), each solved by IK from the one before
+    MAX_JOINT_JUMP_RAD = 0.35  #: between two of them; more means the IK changed branch mid-pour
 
     def grasp_candidates(self) -> list[np.ndarray]:
         grip = self.asset.keypoint(self.spec.affording_point)
@@ -91,18 +96,46 @@ class PourExpert(Expert):
         saved = self.planner.obstacles
         self.planner.set_obstacles(self.static_points(exclude=(0,)))
         try:
-            for offset in sorted(np.radians(np.arange(-180, 180, 15)), key=abs):
-                q, solutions = qpos, []
-                for pose in self.pour_poses(in_hand, current + offset):
-                    q = self.planner.ik(pose, q)
-                    if q is None:
-                        break
-                    solutions.append(q)
-                if q is not None:
+            base = self.planner._base[:2, 3]
+            offsets = sorted(np.radians(np.arange(-180, 180, 15)), key=abs)
+
+            def reach(offset: float) -> float:
+                return float(np.linalg.norm(self.pour_poses(in_hand, current + offset, steps=1)[0][:2, 3] - base))
+
+            # poses the arm reaches without stretching first (beyond MAX_REACH_M paths get erratic)
+            offsets = [o for o in offsets if reach(o) <= self.MAX_REACH_M] + [
+                o for o in offsets if reach(o) > self.MAX_REACH_M
+            ]
+            for offset in offsets:
+                solutions = self.pour_chain(in_hand, current + offset, qpos)
+                if solutions is not None:
                     return current + offset, solutions
             return None
         finally:
             self.planner.set_obstacles(saved)
+
+    def pour_chain(
+        self, in_hand: np.ndarray, yaw: float, qpos: np.ndarray, use_env: bool = True
+    ) -> list[np.ndarray] | None:
+        """IK solutions of the pour's poses, each seeded by the one before, or None if the chain breaks.
+
+        The first solution may be far from ``qpos`` (the transition gets there); after it, the tilt must
+        stay on one IK branch: a large joint jump between two poses 5 degrees apart swings the object
+        round and shakes it out of the fingers.
+        """
+        arm = self.planner.arm_idx
+        q, out = qpos, []
+        for pose in self.pour_poses(in_hand, yaw, steps=self.POUR_STEPS):
+            nxt = self.planner.ik(pose, q, use_env=use_env)
+            if nxt is None or (out and np.abs(nxt[arm] - q[arm]).max() > self.MAX_JOINT_JUMP_RAD):
+                return None
+            out.append(nxt)
+            q = nxt
+        return out
+
+    def _pour_chain_from(self, grip: np.ndarray, yaw: float, qpos: np.ndarray) -> list[np.ndarray] | None:
+        # the spout reaching over the rim may graze the cup's collision margin: then without the scene
+        return self.pour_chain(grip, yaw, qpos) or self.pour_chain(grip, yaw, qpos, use_env=False)
 
     def skill_check(self, in_hand: np.ndarray, q_lift: np.ndarray) -> list[np.ndarray] | None:
         plan = self.pour_plan(in_hand, q_lift)
@@ -116,9 +149,21 @@ class PourExpert(Expert):
         yaw = plan[0]
         self.planner.set_obstacles(self.static_points(exclude=(0,)))
         self.transit(self.pour_poses(in_hand, yaw)[0])
+        grip = self.tcp_to_object()  # re-measured: the grip may have shifted on the way
+        chain = self._pour_chain_from(grip, yaw, self.planner.current_qpos())
+        if chain is None:
+            # The tilt breaks off from where the transition arrived: it came in on another IK branch, or
+            # the grip turned on the way. Plan the pour again for the grip as it is (another direction if
+            # need be) and go over, in joint space, to the start of that chain.
+            replan = self.pour_plan(grip, self.planner.current_qpos())
+            if replan is None:
+                raise PlanningError("the pour's poses leave the arm's IK branch")
+            yaw, chain = replan
+            self.move_to_qpos(chain[0])
         self.mark_skill_start()
-        for pose in self.pour_poses(self.tcp_to_object(), yaw)[1:]:  # re-measured grip
-            self.move(pose, methods=("screw", "line"), settle=0)
+        here = self.planner.current_qpos()
+        self.runner.follow(self.planner.through(chain[1:], here, use_env=False), settle_steps=0)
+        self._check_hold("pour")
         self.runner.hold(self.HOLD_STEPS)
         self.mark_skill_end()
 

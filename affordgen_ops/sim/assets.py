@@ -26,7 +26,7 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 #: Mass given to each category's object (kg): light, as a thin-walled real one, whatever the mesh's volume.
 DEFAULT_MASS_KG: dict[str, float] = {
-    "teapot": 0.15,
+    "teapot": 0.12,
     "mug": 0.15,
     "knife": 0.08,
     "saw": 0.15,

@@ -51,7 +51,7 @@ class CutEnv(AffordGenEnv):
                 blade_normal=BLADE_NORMAL,
                 food_pose=self.goal_matrix(),
                 food_half_size=half,
-                in_contact=self.in_contact(self.objects[0], self.goal),
+                in_contact=self.contact_state()["goal"],
             )
         )
 

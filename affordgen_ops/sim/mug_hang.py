@@ -53,6 +53,7 @@ class HangEnv(AffordGenEnv):
     def evaluate_state(self) -> Verdict:
         base, tip = self.prong_world()
         lin, ang = self.speeds()
+        contacts = self.contact_state()  # one pass over the scene's contacts
         return hang_success(
             HangState(
                 object_pose=self.object_matrix(),
@@ -61,9 +62,9 @@ class HangEnv(AffordGenEnv):
                 hole_radius=self.hole_radius(),
                 prong_base=base,
                 prong_tip=tip,
-                grasped=self.is_grasping(),
-                touching_table=self.in_contact(self.objects[0], self.table_scene.table),
-                touching_rack=self.in_contact(self.objects[0], self.goal),
+                grasped=contacts["grasped"],
+                touching_table=contacts["table"],
+                touching_rack=contacts["goal"],
                 linear_speed=lin,
                 angular_speed=ang,
             )

@@ -43,7 +43,7 @@ ROBOT_BASE = (-0.615, 0.0, 0.0)
 REST_QPOS = np.array([0.0, np.pi / 8, 0.0, -np.pi * 5 / 8, 0.0, np.pi * 3 / 4, np.pi / 4, 0.04, 0.04])
 #: Height above its resting pose at which an object is placed, so it settles onto the table without popping.
 DROP_CLEARANCE_M = 0.002
-OBJECT_FRICTION = 0.8
+OBJECT_FRICTION = 1.0
 
 
 @dataclass(frozen=True)
@@ -119,9 +119,32 @@ def to_sapien(matrix: np.ndarray) -> sapien.Pose:
     return sapien.Pose(p=p.astype(np.float32), q=q.astype(np.float32))
 
 
+def quat_matrix(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a (w, x, y, z) quaternion (normalised here)."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _entity(obj):
+    """The SAPIEN entity of a ManiSkill actor or link (first sub-scene)."""
+    first = obj._objs[0]
+    return first.entity if hasattr(first, "entity") else first
+
+
 def actor_matrix(actor) -> np.ndarray:
-    """World pose of a ManiSkill actor (first sub-scene) as 4x4."""
-    return actor.pose.to_transformation_matrix()[0].cpu().numpy().astype(float)
+    """World pose of a ManiSkill actor or link (first sub-scene) as 4x4.
+
+    Converted in numpy: ManiSkill's batched torch conversion costs more than a physics step on the CPU.
+    """
+    raw = actor.pose.raw_pose[0].cpu().numpy().astype(float)
+    out = np.eye(4)
+    out[:3, :3] = quat_matrix(raw[3:])
+    out[:3, 3] = raw[:3]
+    return out
 
 
 class HullActorBuilder(ActorBuilder):
@@ -340,12 +363,44 @@ class AffordGenEnv(BaseEnv):
     def tcp_matrix(self) -> np.ndarray:
         return actor_matrix(self.agent.tcp)
 
+    def contact_forces(self, pairs: list[tuple]) -> list[np.ndarray]:
+        """Net contact force (N, on the first of each pair) for each pair of actors/links, in one pass.
+
+        ManiSkill's pairwise query fetches every contact of the scene per pair; a task's success needs
+        four pairs each control step.
+        """
+        entities = [(_entity(a), _entity(b)) for a, b in pairs]
+        out = [np.zeros(3) for _ in pairs]
+        for contact in self.scene.px.get_contacts():
+            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
+            for k, (a, b) in enumerate(entities):
+                sign = 1.0 if (e0 == a and e1 == b) else -1.0 if (e0 == b and e1 == a) else 0.0
+                if sign:
+                    out[k] += sign * np.sum([point.impulse for point in contact.points], axis=0)
+        return [f / self.scene.px.timestep for f in out]
+
+    def contact_state(self, i: int = 0) -> dict[str, bool]:
+        """Whether object ``i`` is grasped (ManiSkill's criterion: both fingers push it, >= 0.5 N, within 85
+        degrees of their closing direction) and whether it touches the table and the goal."""
+        agent = self.agent
+        left, right, table, goal = self.contact_forces([
+            (agent.finger1_link, self.objects[i]), (agent.finger2_link, self.objects[i]),
+            (self.objects[i], self.table_scene.table), (self.objects[i], self.goal),
+        ])
+        grasped = True
+        for force, link, sign in ((left, agent.finger1_link, 1.0), (right, agent.finger2_link, -1.0)):
+            direction = sign * actor_matrix(link)[:3, 1]
+            norm = float(np.linalg.norm(force))
+            angle = np.degrees(np.arccos(np.clip(np.dot(direction, force) / max(norm, 1e-9), -1, 1)))
+            grasped &= norm >= 0.5 and angle <= 85.0
+        return {"grasped": bool(grasped), "table": float(np.linalg.norm(table)) > 1e-3,
+                "goal": float(np.linalg.norm(goal)) > 1e-3}
+
     def is_grasping(self, i: int = 0) -> bool:
-        return bool(self.agent.is_grasping(self.objects[i])[0])
+        return self.contact_state(i)["grasped"]
 
     def in_contact(self, a, b, min_force: float = 1e-3) -> bool:
-        force = self.scene.get_pairwise_contact_forces(a, b)
-        return bool(torch.linalg.norm(force, axis=-1)[0] > min_force)
+        return float(np.linalg.norm(self.contact_forces([(a, b)])[0])) > min_force
 
     def speeds(self, i: int = 0) -> tuple[float, float]:
         obj = self.objects[i]
@@ -374,6 +429,24 @@ class AffordGenEnv(BaseEnv):
         return extra
 
     # ------------------------------------------------------------------ camera
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        """``obs_mode="pointcloud"`` observes the processed workspace cloud (not ManiSkill's raw one):
+        ``{"agent": ..., "extra": ..., "pointcloud": {"xyz": (1, N, 3), "rgb": (1, N, 3), "segment": (1, N)}}``."""
+        if self._obs_mode != "pointcloud":
+            return super().get_obs(info, unflattened)
+        if info is None:
+            info = self.get_info()
+        pc = self.workspace_point_cloud()
+        return {
+            "agent": self._get_obs_agent(),
+            "extra": self._get_obs_extra(info),
+            "pointcloud": {
+                "xyz": torch.from_numpy(pc.xyz)[None],
+                "rgb": torch.from_numpy(pc.rgb)[None],
+                "segment": torch.from_numpy(pc.segment)[None],
+            },
+        }
+
     def workspace_point_cloud(
         self, num_points: int = cam.NUM_POINTS, crop: cam.WorkspaceCrop = cam.DEFAULT_CROP
     ) -> cam.PointCloud:
