@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Final
 
+import numpy as np
+
 # --------------------------------------------------------------------------------------------
 # Categories
 # --------------------------------------------------------------------------------------------
@@ -190,6 +192,38 @@ TASKS: Final[dict[str, TaskSpec]] = {
                  "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-SawCut-v1"),
     )
 }
+
+_IDENTITY_3X3: Final = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def category_alignment(source_category: str, target_category: str) -> tuple[tuple[float, float, float], ...] | None:
+    """Rotation (3x3, row-major) from ``source_category``'s canonical frame into ``target_category``'s.
+
+    The single source of these turns: read off ``TASKS`` (the ``source_alignment`` of the task that carries
+    the one category onto the other), so correspondence, trajectories and the task source cannot disagree.
+    A category onto itself is the identity; a pair that no task relates gives ``None`` (the caller has to
+    search, as correspondence does over the axis rotations).
+    """
+    if source_category == target_category:
+        return _IDENTITY_3X3
+    found = {t.source_alignment for t in TASKS.values()
+             if t.source_category == source_category and t.category == target_category}
+    if not found:
+        return None
+    if len(found) > 1:
+        raise ValueError(f"tasks disagree on the alignment of {source_category} onto {target_category}")
+    return found.pop()
+
+
+def category_alignment_4x4(source_category: str, target_category: str) -> np.ndarray | None:
+    """``category_alignment`` as a 4x4 homogeneous transform (no translation: both frames share the origin)."""
+    rotation = category_alignment(source_category, target_category)
+    if rotation is None:
+        return None
+    matrix = np.eye(4)
+    matrix[:3, :3] = np.asarray(rotation, dtype=float)
+    return matrix
+
 
 # --------------------------------------------------------------------------------------------
 # Mesh files and partition keys

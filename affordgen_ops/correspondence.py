@@ -7,8 +7,9 @@ dense feature map, take the ``m`` surface points nearest the source keypoint, pr
 where it is visible, find the target pixel of highest cosine similarity, unproject it with the target's
 depth, and average the candidates weighted by their similarity. Two additions, each measured
 (docs/correspondence.md): every vote carries its neighbour's offset to the keypoint and the average keeps the
-votes near its densest cluster; then a fine stage fits the source surface around the keypoint to the target's
-by ICP.
+votes near its densest cluster, within a category weighted also by agreement with the canonical position;
+then, for keypoints whose patch ICP can place, a fine stage fits the source surface around the keypoint to
+the target's by ICP.
 
 Canonical poses can still be off by a symmetry (a flip about the up axis, a mirror), so the source is also
 rendered under each candidate flip (``FLIPS``), the match is scored under each, and the best is kept (as
@@ -16,8 +17,9 @@ Robo-ABC does with rotated targets). Flipping the source, not the target, means 
 computed once per target whatever the number of flips, and the source's once per source.
 
 Across categories the source is first turned into the target category's canonical frame
-(``CANONICAL_ALIGNMENT``). Everything here is plain numpy/torch; ``transfer_keypoints`` (and
-``transfer_canonical`` for stored canonical meshes) is what the CLI and the Dagster asset call.
+(``conventions.category_alignment``, read off the tasks). Everything here is plain numpy/torch;
+``transfer_keypoints`` (and ``transfer_canonical`` for stored canonical meshes) is what the CLI and the
+Dagster asset call.
 """
 
 from __future__ import annotations
@@ -35,9 +37,19 @@ import numpy as np
 import torch
 import trimesh
 
+from affordgen_ops.conventions import category_alignment_4x4
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.features import FeatureBackend, FeatureMaps, cache_dir, make_backend
-from affordgen_ops.rendering import RenderedView, ViewRig, project, render_mesh, visible
+from affordgen_ops.rendering import (
+    RenderedView,
+    ViewRig,
+    cameras_toward,
+    project,
+    render_mesh,
+    render_views,
+    rig_directions,
+    visible,
+)
 from affordgen_ops.sidecar import transform_points
 from affordgen_ops.storage import write_bytes_atomic
 
@@ -78,22 +90,27 @@ def _axis_rotations() -> dict[str, np.ndarray]:
 
 
 #: Across categories the canonical frames need not agree at all (a mug's handle points along +x, a handbag's
-#: up): a pair with no ``CANONICAL_ALIGNMENT`` tries every axis-aligned rotation of the source.
+#: up): a pair no task relates (``alignment_name`` is None) tries every axis-aligned rotation of the source.
 AXIS_ROTATIONS: dict[str, np.ndarray] = _axis_rotations()
 #: Named candidate sets for ``CorrespondenceConfig.flips``.
 FLIP_SETS: dict[str, tuple[str, ...]] = {"symmetry": tuple(FLIPS), "rotations": tuple(AXIS_ROTATIONS)}
 
-#: How one category's canonical frame sits in another's, for the function classes that share a task
-#: (read off ``conventions.CANONICAL_DIRECTION``): the source is turned by this before any flip is tried,
-#: so that source and target share one canonical space (the paper's premise).
-#: - teapot -> mug: the teapot's handle is at -x, the mug's at +x: a half turn about z.
-#: - mug -> handbag: the mug's handle (+x) plays the handbag's (up): x goes to +z, the mug's up to -x.
-#: - knife -> saw: same frame (long axis x, blade +x, edge -y).
-CANONICAL_ALIGNMENT: dict[tuple[str, str], str] = {
-    ("teapot", "mug"): "rot_z_180",
-    ("mug", "handbag"): "rot_+z+y-x",
-    ("knife", "saw"): "identity",
-}
+
+def alignment_name(source_category: str, target_category: str) -> str | None:
+    """The ``FLIPS``/``AXIS_ROTATIONS`` name of ``conventions.category_alignment`` for a pair (the single source
+    of how one category's canonical frame sits in another's, from ``TASKS``), or None when no task relates them.
+
+    The source is turned by it before any flip is tried, so that source and target share one canonical space
+    (the paper's premise): teapot -> mug is a half turn about z, mug -> handbag takes x to +z, knife -> saw
+    is the identity.
+    """
+    matrix = category_alignment_4x4(source_category, target_category)
+    if matrix is None:
+        return None
+    for name, candidate in {**FLIPS, **AXIS_ROTATIONS}.items():
+        if np.allclose(candidate, matrix):
+            return name
+    raise AffordGenError(f"alignment of {source_category} onto {target_category} is not an axis rotation")
 
 
 @dataclass(frozen=True)
@@ -112,10 +129,10 @@ class CorrespondenceConfig:
     match_grid: int = 56  #: features are upsampled to this grid before the argmax (56 at 224: 4 px cells)
     visibility_tolerance: float = 0.01  #: fraction of the bounding-box diagonal
     #: Candidate flips of the source: a set name of ``FLIP_SETS`` or explicit names; ``config_for`` picks
-    #: "rotations" for a category pair without a ``CANONICAL_ALIGNMENT``.
+    #: "rotations" for a category pair without an alignment (``alignment_name``).
     flips: tuple[str, ...] | str = "symmetry"
     #: Rotation (a ``FLIPS``/``AXIS_ROTATIONS`` name) taking the source's canonical frame into the target
-    #: category's; ``config_for`` sets it from ``CANONICAL_ALIGNMENT``.
+    #: category's; ``config_for`` sets it from ``alignment_name`` (conventions).
     alignment: str = "identity"
     #: How the flip is chosen: "similarity" (mean similarity of the keypoints' votes), "object" (mean
     #: similarity of matches of points all over the source) or "prior" (keypoint votes' similarity times
@@ -124,7 +141,11 @@ class CorrespondenceConfig:
     prior_sigma: float = 0.25  #: width of the "prior" agreement, in bounding-sphere radii
     #: When set, each vote's weight is also multiplied by its agreement with the flipped source point in the
     #: size-normalised frame (a Gaussian of this width in bounding-sphere radii); None: similarity alone.
-    vote_prior_sigma: float | None = None
+    #: Within a category the canonical frames and proportions agree, so among votes that look alike the ones
+    #: where the canonical space puts them are preferred: along a smooth part (a handle's arc, a blade) the
+    #: similarity is nearly flat and the plain average drifts along it (docs/correspondence.md).
+    #: ``config_for`` turns it off across categories, whose proportions differ.
+    vote_prior_sigma: float | None = 0.07
     object_points: int = 256  #: source surface points whose matches score a flip under "object"
     #: Another flip replaces the identity only if it scores this much higher (ties keep the canonical pose).
     flip_margin: float = 0.02
@@ -138,6 +159,18 @@ class CorrespondenceConfig:
     #: it; "none" keeps the vote.
     refine: str = "icp"
     refine_radius: float = 0.12  #: source surface within this fraction of its diagonal is the patch
+    #: ICP is used for a keypoint only if it can undo a known shift of the source patch on the source itself
+    #: (``_icp_observable``): a patch that slides along itself (a handle's arc, a blade's flat) would drag the
+    #: estimate along it; the share of the shift recovered, in the worst of six directions, must reach this.
+    refine_check: float = 0.25
+    #: Zoomed re-match after the coarse vote (0: none): the source around its keypoint and the target around the
+    #: coarse estimate are rendered again by this many cameras (the coarse directions that see most of the
+    #: keypoint's neighbours on the source), each framing a sphere ``zoom_fraction`` of the bounding-sphere
+    #: radius, and matched and averaged exactly as the coarse stage; the zoomed average replaces the estimate.
+    #: Meant for thin parts (a handle gets a few feature patches of a 224 px view); measured worse than the
+    #: coarse vote on teapots (docs/correspondence.md), so off by default.
+    zoom_views: int = 0
+    zoom_fraction: float = 0.4
     seed: int = 0
 
     def rig(self) -> ViewRig:
@@ -172,6 +205,8 @@ class TransferredKeypoint:
     raw: np.ndarray | None  #: (3,) in the target's raw frame, when its raw_to_canonical is known
     confidence: float  #: 0..1, see ``_confidence``
     votes: KeypointVotes
+    #: the zoomed re-match's votes (``zoom_views`` > 0), source and target views around the coarse estimate
+    zoom_votes: KeypointVotes | None = None
 
 
 @dataclass
@@ -198,6 +233,8 @@ class CorrespondenceResult:
             if votes:
                 entry["voted"] = [float(c) for c in kp.voted]
                 entry["votes"] = kp.votes.to_json()
+                if kp.zoom_votes is not None:
+                    entry["zoom_votes"] = kp.zoom_votes.to_json()
             out["keypoints"][name] = entry
         out["flip"] = self.flip
         out["flip_scores"] = {k: float(v) for k, v in self.flip_scores.items()}
@@ -255,6 +292,13 @@ def prepare_views(mesh: trimesh.Trimesh, backend: FeatureBackend, config: Corres
     """
     views = render_mesh(mesh, config.rig(), config.image_size)
     native = features if features is not None else backend.extract(views, mesh)
+    return _prepared(mesh, views, native, config)
+
+
+def _prepared(mesh: trimesh.Trimesh, views: list[RenderedView], native: FeatureMaps,
+              config: CorrespondenceConfig) -> PreparedViews:
+    """Views plus their features on the match grid; centre, radius and diagonal are always the whole mesh's
+    (so zoomed views scale offsets exactly as the coarse ones do)."""
     feats = _upsample(native, config.match_grid)
     cell = config.image_size / config.match_grid
     centres = ((np.arange(config.match_grid) + 0.5) * cell).astype(int)
@@ -278,6 +322,10 @@ class PreparedSource:
     object_points: np.ndarray  #: (k, 3) points spread over the whole surface, unflipped
     samples: np.ndarray  #: (N, 3) the even surface sample everything above is drawn from, unflipped
     key: str
+    #: keypoint -> whether ICP can place its patch (``_icp_observable``), made on first use
+    icp_observable: dict[tuple, bool] = field(default_factory=dict)
+    #: zoomed views around each keypoint, made on first use: (keypoint, flip, zoom_views, zoom_fraction) -> views
+    zoomed: dict[tuple, PreparedViews | None] = field(default_factory=dict)
 
 
 _SOURCE_CACHE: dict[tuple, PreparedSource] = {}
@@ -381,12 +429,13 @@ def candidate_flips(flips: tuple[str, ...] | str) -> tuple[str, ...]:
 
 def config_for(source_category: str | None, target_category: str | None,
                base: CorrespondenceConfig | None = None) -> CorrespondenceConfig:
-    """The config for a pair of categories: the pair's ``CANONICAL_ALIGNMENT`` when it has one; a pair
-    without one tries every axis rotation and keeps the one whose keypoint matches look most alike."""
+    """The config for a pair of categories: the pair's alignment (``alignment_name``) when a task relates them;
+    a pair without one tries every axis rotation and keeps the one whose keypoint matches look most alike."""
     base = base or CorrespondenceConfig()
     if not source_category or not target_category or source_category == target_category:
         return base
-    alignment = CANONICAL_ALIGNMENT.get((source_category, target_category))
+    base = base.replace(vote_prior_sigma=None)
+    alignment = alignment_name(source_category, target_category)
     if alignment is not None:
         return base.replace(alignment=alignment)
     if base.flips == "symmetry":
@@ -456,6 +505,72 @@ def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, 
                          used=np.ones(len(cat["sim"]), bool))
 
 
+def _zoom_directions(flipped: PreparedViews, neighbours: np.ndarray, config: CorrespondenceConfig) -> np.ndarray:
+    """The coarse rig's directions that see most of the keypoint's neighbours on the source (best first).
+
+    Chosen on the source alone, so every target of a source is zoomed from the same directions.
+    """
+    counts = np.array([visible(neighbours, view, config.visibility_tolerance * flipped.diagonal).sum()
+                       for view in flipped.views])
+    order = [int(i) for i in np.argsort(-counts, kind="stable") if counts[i] > 0][: config.zoom_views]
+    return rig_directions(config.rig())[order]
+
+
+def _zoomed_source(source: PreparedSource, name: str, flip: str, matrix: np.ndarray, config: CorrespondenceConfig,
+                   backend: FeatureBackend) -> tuple[np.ndarray, PreparedViews] | None:
+    """Zoom directions and the source's zoomed views around keypoint ``name`` under ``flip`` (made once)."""
+    key = (name, flip, config.zoom_views, config.zoom_fraction)
+    if key not in source.zoomed:
+        flipped = source.flipped[flip]
+        neighbours = transform_points(matrix, source.neighbours[name])
+        directions = _zoom_directions(flipped, neighbours, config)
+        if len(directions) == 0:
+            source.zoomed[key] = None
+        else:
+            centre = transform_points(matrix, source.keypoints[name][None])[0]
+            cameras = cameras_toward(directions, centre, config.zoom_fraction * flipped.radius, config.image_size,
+                                     config.fov_deg)
+            views = render_views(flipped.mesh, cameras)
+            source.zoomed[key] = (directions, _prepared(flipped.mesh, views, backend.extract(views, flipped.mesh),
+                                                        config))
+    return source.zoomed[key]
+
+
+def _zoom(source: PreparedSource, best: str, matrix: np.ndarray, coarse: Mapping[str, np.ndarray],
+          target_mesh: trimesh.Trimesh, target: PreparedViews, config: CorrespondenceConfig,
+          backend: FeatureBackend) -> dict[str, tuple[np.ndarray, KeypointVotes]]:
+    """Re-match every keypoint in views zoomed on the source keypoint and on its coarse estimate on the target.
+
+    All keypoints' target views go through the backend in one batch. A keypoint whose zoomed match finds no
+    visible neighbour keeps its coarse estimate (it is left out of the answer).
+    """
+    flipped = source.flipped[best]
+    scale = target.radius / flipped.radius
+    plans, cameras = [], []
+    for name, estimate in coarse.items():
+        zoomed = _zoomed_source(source, name, best, matrix, config, backend)
+        if zoomed is None:
+            continue
+        directions, zsource = zoomed
+        cams = cameras_toward(directions, estimate, config.zoom_fraction * flipped.radius * scale,
+                              config.image_size, config.fov_deg)
+        plans.append((name, zsource, len(cameras), len(cams)))
+        cameras.extend(cams)
+    if not cameras:
+        return {}
+    views = render_views(target_mesh, cameras)
+    native = backend.extract(views, target_mesh)
+    out: dict[str, tuple[np.ndarray, KeypointVotes]] = {}
+    for name, zsource, start, count in plans:
+        part = FeatureMaps(native.features[start:start + count], native.stride)
+        ztarget = _prepared(target_mesh, views[start:start + count], part, config)
+        votes = _votes(zsource, transform_points(matrix, source.neighbours[name]),
+                       transform_points(matrix, source.keypoints[name][None])[0], ztarget, config)
+        if len(votes.similarity):
+            out[name] = (_aggregate(votes, target.diagonal, config), votes)
+    return out
+
+
 def _prior(votes: KeypointVotes, source: PreparedViews, target: PreparedViews, sigma: float) -> np.ndarray:
     """Agreement (0..1) of each vote with its source point, both centred and scaled by their bounding spheres."""
     src_norm = (votes.source_point - source.center) / source.radius
@@ -518,6 +633,29 @@ def _refine_icp(source_points: np.ndarray, keypoint: np.ndarray, estimate: np.nd
     if fit.fitness < 0.3 or np.linalg.norm(refined - estimate) > t_radius:
         return estimate
     return refined
+
+
+def _icp_observable(source: PreparedSource, name: str, config: CorrespondenceConfig) -> bool:
+    """Whether the ICP stage can locate keypoint ``name``: shift its patch on the source by a few known offsets
+    (3 % of the diagonal, fixed directions from the seed) and fit it back onto the source itself.
+
+    A patch whose surface is the same along some direction (a tube, a flat) does not come back along it, and
+    on a target ICP would slide the estimate along that direction by whatever the fit prefers; such a
+    keypoint keeps its feature vote. Decided on the source alone, once, so every target is treated alike.
+    """
+    key = (name, config.refine_radius, config.refine_check, config.seed)
+    if key not in source.icp_observable:
+        lo, hi = source.samples.min(0), source.samples.max(0)
+        diagonal = float(np.linalg.norm(hi - lo))
+        keypoint = source.keypoints[name]
+        directions = np.random.default_rng(config.seed).normal(size=(6, 3))
+        shifts = 0.03 * diagonal * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+        recovered = []
+        for shift in shifts:
+            back = _refine_icp(source.samples, keypoint, keypoint + shift, source.samples, 1.0, diagonal, config)
+            recovered.append(1.0 - np.linalg.norm(back - keypoint) / np.linalg.norm(shift))
+        source.icp_observable[key] = bool(np.min(recovered) >= config.refine_check)
+    return source.icp_observable[key]
 
 
 def _confidence(votes: KeypointVotes, estimate: np.ndarray, diagonal: float) -> float:
@@ -613,28 +751,32 @@ def transfer_keypoints(
     if config.refine not in ("none", "icp"):
         raise AffordGenError(f"unknown refine {config.refine!r} (none or icp)")
     target_samples = None
+    best_matrix = _candidate(config, best)
     if config.refine == "icp":
         target_samples, _ = trimesh.sample.sample_surface_even(target_mesh, config.surface_samples, seed=config.seed)
-        best_matrix = _candidate(config, best)
         best_samples = transform_points(best_matrix, source.samples)
-    keypoints: dict[str, TransferredKeypoint] = {}
+    coarse: dict[str, np.ndarray] = {}
     for name, votes in per_flip[best].items():
         if len(votes.similarity) == 0:
             raise AffordGenError(f"keypoint {name!r}: no source neighbour is visible in any view")
         prior = None
         if config.vote_prior_sigma is not None:
             prior = _prior(votes, source.flipped[best], target, config.vote_prior_sigma)
-        voted = _aggregate(votes, target.diagonal, config, prior)
-        confidence = _confidence(votes, voted, target.diagonal)
+        coarse[name] = _aggregate(votes, target.diagonal, config, prior)
+    zoomed = _zoom(source, best, best_matrix, coarse, target_mesh, target, config, backend) if config.zoom_views else {}
+    keypoints: dict[str, TransferredKeypoint] = {}
+    for name, votes in per_flip[best].items():
+        confidence = _confidence(votes, coarse[name], target.diagonal)
+        voted, zoom_votes = zoomed.get(name, (coarse[name], None))
         estimate = voted
-        if target_samples is not None:
+        if target_samples is not None and _icp_observable(source, name, config):
             flipped_view = source.flipped[best]
             estimate = _refine_icp(best_samples, transform_points(best_matrix, source.keypoints[name][None])[0],
                                    voted, np.asarray(target_samples), target.radius / flipped_view.radius,
                                    flipped_view.diagonal, config)
         raw = None if raw_from_canonical is None else transform_points(raw_from_canonical, estimate[None])[0]
         keypoints[name] = TransferredKeypoint(name=name, canonical=estimate, voted=voted, raw=raw,
-                                              confidence=confidence, votes=votes)
+                                              confidence=confidence, votes=votes, zoom_votes=zoom_votes)
     timings["match_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     return CorrespondenceResult(keypoints=keypoints, flip=best, flip_scores=scores, backend=backend.name,

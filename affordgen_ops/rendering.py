@@ -103,11 +103,18 @@ def rig_directions(rig: ViewRig) -> np.ndarray:
 
 def rig_cameras(rig: ViewRig, center: Sequence[float], radius: float, image_size: int) -> list[Camera]:
     """Cameras of ``rig`` around a bounding sphere (``center``, ``radius``), each looking at the centre."""
+    return cameras_toward(rig_directions(rig), center, radius, image_size, rig.fov_deg, rig.fill)
+
+
+def cameras_toward(directions: np.ndarray, center: Sequence[float], radius: float, image_size: int,
+                   fov_deg: float = 40.0, fill: float = 0.95) -> list[Camera]:
+    """One camera per unit ``direction`` (from ``center`` toward the camera), framing the sphere (``center``,
+    ``radius``): the whole object for a rig, or a small sphere around a keypoint for a zoomed re-match."""
     center = np.asarray(center, dtype=float)
-    intrinsic = intrinsic_from_fov(rig.fov_deg, image_size, image_size)
-    distance = radius / (rig.fill * math.sin(math.radians(rig.fov_deg) / 2))
+    intrinsic = intrinsic_from_fov(fov_deg, image_size, image_size)
+    distance = radius / (fill * math.sin(math.radians(fov_deg) / 2))
     cameras = []
-    for direction in rig_directions(rig):
+    for direction in np.asarray(directions, dtype=float).reshape(-1, 3):
         up = (0.0, 0.0, 1.0) if abs(direction[2]) < 0.999 else (1.0, 0.0, 0.0)
         cameras.append(Camera(intrinsic, look_at(center + distance * direction, center, up), image_size, image_size))
     return cameras

@@ -128,7 +128,7 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
         key=[task.key_prefix, CORRESPONDENCE_STAGE],
         partitions_def=mesh_partitions(task.category),
         group_name=task.key_prefix,
-        code_version="1",
+        code_version="2",
         deps=[
             dg.AssetDep(canonical_asset_key(task.category)),
             dg.AssetDep(SOURCE_STAGE, partition_mapping=dg.SpecificPartitionsPartitionMapping([task.name])),
@@ -144,8 +144,14 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
             source = read_task_source(storage.stage_dir(SOURCE_STAGE, task.name))
             target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
             target_mesh = target.load_mesh()
+            library_config = config.to_library()
+            if task.source_category != task.category:
+                # the source arrives already turned into the target's frame (TaskSource.alignment); what
+                # config_for does besides, across categories, is to drop the canonical-position vote prior,
+                # which holds only where proportions agree (docs/correspondence.md)
+                library_config = library_config.replace(vote_prior_sigma=None)
             result = _transfer_with_views_from_below(
-                context, source.load_mesh(), source.keypoints_for_target(), target_mesh, config.to_library(),
+                context, source.load_mesh(), source.keypoints_for_target(), target_mesh, library_config,
                 target.raw_to_canonical,
             )
         except AffordGenError as exc:

@@ -164,7 +164,7 @@ class Row:
 
 
 def run(config: corr.CorrespondenceConfig, task_list: Sequence[Task], count: int, poses: str,
-        backend=None) -> tuple[list[Row], list[float]]:
+        backend=None, first_seed: int = 1) -> tuple[list[Row], list[float]]:
     rows: list[Row] = []
     times: list[float] = []
     base_config = config
@@ -174,7 +174,7 @@ def run(config: corr.CorrespondenceConfig, task_list: Sequence[Task], count: int
         src_kps = {s: src.keypoints[s] for s, _ in task.keypoints}
         prepared = corr.prepare_source(src.mesh, src_kps, config, backend)
         task_rows = {t: Row(task.name, t, [], [], [], 0, 0) for _, t in task.keypoints}
-        for tgt in targets(task.target_category, count, poses):
+        for tgt in targets(task.target_category, count, poses, first_seed):
             result = corr.transfer_keypoints(src.mesh, src_kps, tgt.mesh, config,
                                              target_raw_to_canonical=tgt.raw_to_est, source=prepared, backend=backend)
             times.append(result.timings_s["total_s"] - result.timings_s["source_s"])
@@ -306,6 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--weights", help="official-layout checkpoint for the dinov2-file backend")
     parser.add_argument("--poses", nargs="+", default=["gt"], choices=["gt", "estimated"])
     parser.add_argument("--tasks", nargs="+", help="task names (default: all six)")
+    parser.add_argument("--first-seed", type=int, default=1,
+                        help="first target seed (default 1; e.g. 31 for targets no default was tuned on)")
     parser.add_argument("--sweep", action="store_true", help="the parameter sweep instead of the tables")
     parser.add_argument("--flip-test", action="store_true", help="recovery of deliberately flipped targets")
     parser.add_argument("--only", nargs="+", help="sweep: run only the variants whose label contains one of these")
@@ -325,9 +327,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for poses in args.poses:
             for backend in args.backends:
                 config = corr.CorrespondenceConfig(backend=backend, weights=args.weights)
-                rows, times = run(config, task_list, args.targets, poses)
+                rows, times = run(config, task_list, args.targets, poses, first_seed=args.first_seed)
                 mean_med, worst, wrong = summary(rows)
-                out.append(table(rows, f"backend {backend}, {poses} canonical poses"))
+                seeds = f", target seeds from {args.first_seed}" if args.first_seed != 1 else ""
+                out.append(table(rows, f"backend {backend}, {poses} canonical poses{seeds}"))
                 out.append("")
                 out.append(f"Mean of medians {pct(mean_med)} %, worst median {pct(worst)} %, confidently wrong "
                            f"{pct(wrong)} %; time per target (render + features + match, source prepared once): "

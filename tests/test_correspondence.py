@@ -9,13 +9,20 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 from affordgen_ops import features
 from affordgen_ops.cli import main
+from affordgen_ops.conventions import TASKS, category_alignment, category_alignment_4x4
 from affordgen_ops.correspondence import (
+    AXIS_ROTATIONS,
     FLIPS,
     CorrespondenceConfig,
+    PreparedSource,
+    _icp_observable,
+    alignment_name,
     clear_source_cache,
+    config_for,
     copy_baseline,
     correspondence_png,
     transfer_canonical,
@@ -36,18 +43,32 @@ ONNX_GOLDEN = [
     (256, slice(-6, None), [1.048998, -2.620188, 0.85902, -3.149771, 1.945441, 0.756225]),
 ]
 
-#: Tests keep views few and flips to the two that matter for these shapes, so the file runs in well under a minute.
-FAST = CorrespondenceConfig(n_views=6, flips=("identity", "rot_z_180"))
+#: Tests keep views few, images small (112 px: 8 x 8 patches, a 28-cell match grid) and flips to the two that
+#: matter for these shapes, and share one transfer between tests: each DINOv2 pass costs a quarter of the
+#: 224 px one. The accuracy asked of them is looser than the benchmark's for the same reason.
+FAST = CorrespondenceConfig(n_views=6, image_size=112, match_grid=28, flips=("identity", "rot_z_180"))
+#: raw_to_canonical of the shared transfer's target: scaled by 2 and moved, so that ``raw`` is tested too.
+TARGET_RAW_TO_CANONICAL = np.array([[2.0, 0, 0, 0.1], [0, 2.0, 0, -0.2], [0, 0, 2.0, 0.3], [0, 0, 0, 1.0]])
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("AFFORDGEN_CACHE", str(tmp_path_factory.getbasetemp() / "affordgen_cache"))
+@pytest.fixture(autouse=True, scope="module")
+def _cache(tmp_path_factory: pytest.TempPathFactory):
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("AFFORDGEN_CACHE", str(tmp_path_factory.getbasetemp() / "affordgen_cache"))
+        yield
 
 
 @pytest.fixture(scope="module")
 def mugs():
     return generate("mug", 0), generate("mug", 1)
+
+
+@pytest.fixture(scope="module")
+def mug_transfer(mugs):
+    """The whole transfer mug seed 0 -> seed 1, made once for the tests that read it."""
+    source, target = mugs
+    return transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST,
+                              target_raw_to_canonical=TARGET_RAW_TO_CANONICAL)
 
 
 def test_bundled_weights_match_the_onnx_graph() -> None:
@@ -92,13 +113,11 @@ def test_bad_checkpoint_is_one_line(tmp_path) -> None:
         features.make_backend("clip")
 
 
-def test_transfer_between_generated_mugs(mugs) -> None:
+def test_transfer_between_generated_mugs(mugs, mug_transfer) -> None:
     source, target = mugs
     diagonal = float(np.linalg.norm(target.mesh.extents))
-    raw_to_canonical = np.diag([2.0, 2.0, 2.0, 1.0])
-    raw_to_canonical[:3, 3] = (0.1, -0.2, 0.3)
-    result = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST,
-                                target_raw_to_canonical=raw_to_canonical)
+    raw_to_canonical = TARGET_RAW_TO_CANONICAL
+    result = mug_transfer
     assert result.flip == "identity"
     baseline = copy_baseline(source.mesh, source.keypoints, target.mesh)
     for name, truth in target.keypoints.items():
@@ -132,14 +151,44 @@ def test_flipped_target_is_recovered(mugs) -> None:
     assert np.linalg.norm(result.keypoints["handle_grip"].canonical - truth) / diagonal < 0.06
 
 
-def test_same_input_same_output_and_disk_cache(mugs) -> None:
+def test_same_input_same_output_and_disk_cache(mugs, mug_transfer) -> None:
     source, target = mugs
-    first = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST)
-    clear_source_cache()  # the next call reads the source features from the disk cache
-    second = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST)
+    first = mug_transfer
+    clear_source_cache()  # the next call reads the source features from the disk cache (stored as float16)
+    second = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST,
+                                target_raw_to_canonical=TARGET_RAW_TO_CANONICAL)
     assert second.timings_s["source_s"] < first.timings_s["source_s"] + 5.0
+    assert second.flip == first.flip
     for name in first.keypoints:
         np.testing.assert_allclose(second.keypoints[name].canonical, first.keypoints[name].canonical, atol=1e-3)
+
+
+def test_alignment_comes_from_the_tasks() -> None:
+    """One source for how categories' frames relate: ``conventions`` (from TASKS), read by correspondence."""
+    for spec in TASKS.values():
+        name = alignment_name(spec.source_category, spec.category)
+        matrix = {**FLIPS, **AXIS_ROTATIONS}[name]
+        np.testing.assert_array_equal(matrix[:3, :3], np.asarray(spec.source_alignment))
+        np.testing.assert_array_equal(category_alignment_4x4(spec.source_category, spec.category), matrix)
+    assert alignment_name("teapot", "mug") == "rot_z_180" and alignment_name("knife", "saw") == "identity"
+    assert category_alignment("mug", "mug") == ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    assert category_alignment("shoe", "teapot") is None
+    cross = config_for("mug", "handbag")
+    assert cross.alignment == "rot_+z+y-x" and cross.vote_prior_sigma is None  # proportions differ across
+    assert config_for("mug", "mug") == CorrespondenceConfig()
+    assert config_for("shoe", "teapot").flips == "rotations"  # no task relates them: search every axis turn
+
+
+def test_icp_is_used_only_where_a_patch_cannot_slide() -> None:
+    """On a box, a corner's patch pins ICP down in every direction; a face's middle slides within the face."""
+    box = trimesh.creation.box((0.2, 0.1, 0.05))
+    samples = np.asarray(trimesh.sample.sample_surface_even(box, 6000, seed=0)[0])
+    corner, face_middle = np.array([0.1, 0.05, 0.025]), np.array([0.0, 0.0, 0.025])
+    source = PreparedSource(keypoints={"corner": corner, "face": face_middle}, flipped={}, neighbours={},
+                            object_points=samples[:10], samples=samples, key="box")
+    config = CorrespondenceConfig()
+    assert _icp_observable(source, "corner", config)
+    assert not _icp_observable(source, "face", config)
 
 
 def test_fpfh_backend_runs(mugs) -> None:
@@ -169,7 +218,7 @@ def test_cli_on_generated_files(tmp_path, mugs, capsys) -> None:
     code, out, err = _cli(["correspond", "--category", "mug", "--source-mesh", str(source_path),
                            "--source-keypoints", str(source_path.with_suffix(".json")),
                            "--target-mesh", str(target_path), "--poses", "sidecar", "--views", "6",
-                           "--png", str(picture), "--json"], capsys)
+                           "--image-size", "112", "--png", str(picture), "--json"], capsys)
     assert code == 0, err
     record = json.loads(out)
     truth = read_sidecar_for(target_path)
@@ -187,7 +236,8 @@ def test_cli_on_a_real_mesh(tmp_path, mugs, real_meshes, capsys) -> None:
     source_path = write_generated(mugs[0], tmp_path / "mug_000.obj")
     code, out, err = _cli(["correspond", "--category", "mug", "--source-mesh", str(source_path),
                            "--source-keypoints", str(source_path.with_suffix(".json")),
-                           "--target-mesh", str(real_meshes / "mug_a.obj"), "--views", "6", "--json"], capsys)
+                           "--target-mesh", str(real_meshes / "mug_a.obj"), "--views", "6", "--image-size", "112",
+                           "--json"], capsys)
     assert code == 0, err
     record = json.loads(out)
     assert set(record["keypoints"]) == {"handle_grip", "handle_hole", "pour_lip"}
@@ -229,10 +279,13 @@ def test_transfer_canonical_renames_and_maps_to_raw(mugs) -> None:
     result = transfer_canonical(
         _Canonical("mug", source.mesh, dict(source.keypoints), np.eye(4)),
         _Canonical("mug", target.mesh, {}, to_canonical),
-        names={"handle_grip": "handle_grip", "handle_hole": "prong_point", "pour_lip": "pour_lip"}, config=FAST)
+        names={"handle_grip": "handle_grip", "handle_hole": "prong_point", "pour_lip": "pour_lip"},
+        config=FAST.replace(zoom_views=2))  # the (optional) zoomed re-match runs here too
     assert set(result.keypoints) == {"handle_grip", "prong_point", "pour_lip"}
     kp = result.keypoints["prong_point"]
     assert kp.name == "prong_point"
+    assert kp.zoom_votes is not None and set(kp.zoom_votes.view.tolist()) <= {0, 1}
+    assert np.linalg.norm(kp.canonical - target.keypoints["handle_hole"]) / np.linalg.norm(target.mesh.extents) < 0.1
     np.testing.assert_allclose(kp.raw, kp.canonical + (0.0, 0.0, 0.5), atol=1e-9)
     with pytest.raises(AffordGenError, match="no keypoint"):
         transfer_canonical(_Canonical("mug", source.mesh, {}, np.eye(4)),

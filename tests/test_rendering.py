@@ -10,6 +10,7 @@ from affordgen_ops.rendering import (
     Camera,
     ViewRig,
     cameras_for,
+    cameras_toward,
     intrinsic_from_fov,
     look_at,
     pixel_of,
@@ -88,3 +89,21 @@ def test_rig_frames_object_in_every_view(n_views: int) -> None:
         assert (depth > 0).all() and (uv >= 0).all() and (uv <= 112).all()  # whole bounding box in view
     views = render_views(mesh, cameras)
     assert all(v.mask.any() for v in views)
+
+
+def test_cameras_toward_frame_a_small_sphere() -> None:
+    """The zoomed re-match's cameras: each looks at the given centre from its direction, and a sphere of the
+    given radius just fills ``fill`` of the half-width (focal 0.5 * size / tan(fov / 2), distance r / (fill sin))."""
+    directions = np.array([[1.0, 0.0, 0.0], [0.0, 0.6, 0.8], [0.0, 0.0, 1.0]])
+    center, radius = np.array([0.3, -0.2, 0.1]), 0.05
+    cameras = cameras_toward(directions, center, radius, 112, fov_deg=40.0, fill=0.95)
+    distance = radius / (0.95 * np.sin(np.radians(20.0)))
+    for camera, direction in zip(cameras, directions, strict=True):
+        np.testing.assert_allclose(camera.position, center + distance * direction, atol=1e-12)
+        uv, depth = project(center[None], camera)
+        np.testing.assert_allclose(uv[0], [56, 56], atol=1e-9)
+        np.testing.assert_allclose(depth, [distance], atol=1e-12)
+    # a point on the sphere's rim seen side-on from +x: the sphere's angular radius, not quite 0.95 * 56 px
+    uv, _ = project((center + [0.0, radius, 0.0])[None], cameras[0])
+    focal = 0.5 * 112 / np.tan(np.radians(20.0))
+    np.testing.assert_allclose(abs(uv[0, 0] - 56), focal * radius / distance, atol=1e-9)
