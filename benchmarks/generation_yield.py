@@ -32,6 +32,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# one core per worker, set before numpy loads its BLAS: tiny matrix products otherwise spin up threads
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 VARIANTS = ("transferred", "ground truth", "source (DemoGen)")
 IN_CATEGORY = ("teapot-pour", "mug-hang", "knife-cut")
@@ -62,7 +65,23 @@ def _meshes(category: str, count: int, out_dir: Path) -> list:
 
 
 def run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
-    """Every variant of one (task, mesh): its keypoints, its generation summary (and a plan-only pass)."""
+    """Every variant of one (task, mesh); a mesh that cannot be set up at all (its hulls do not cook, its
+    points cannot be found) counts every one of its poses as a failure, reason ``setup``."""
+    import traceback
+
+    try:
+        return _run_unit(task, mesh_index, args)
+    except Exception as exc:  # one bad mesh must not end the benchmark: it is counted, with its reason
+        print(f"  {task} mesh {mesh_index}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        traceback.print_exc()
+        failures = {"ik": 0, "planning": 0, "task": 0, "setup": args["poses"]}
+        summary = {"attempts": args["poses"], "successes": 0, "failures_by_reason": failures, "seconds": 0.0,
+                   "timings_s": {}, "error": f"{type(exc).__name__}: {exc}"}
+        return [{"task": task, "mesh": f"#{mesh_index}", "variant": v, "simulated": True, "summary": summary,
+                 "keypoint_error_m": {}, "diagonal_m": 1.0, "transfer_s": 0.0} for v in args["variants"]]
+
+
+def _run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
     import numpy as np
 
     from affordgen_ops.conventions import TASKS
@@ -93,7 +112,7 @@ def run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
         for variant in args["variants"]:
             out = storage / "benchmark_trajectories" / spec.key_prefix / variant.split()[0] / f"{asset.name}.parquet"
             summary = generate_for_mesh(task, session, asset.mesh_path, variants[variant], args["poses"],
-                                        args["seed"], out, mesh_name=asset.name)
+                                        args["seed"], out, mesh_name=asset.name, check_keypoints=truth)
             rows.append({"task": task, "mesh": asset.name, "variant": variant, "simulated": True,
                          "summary": summary.to_json(episodes=True), "keypoint_error_m": errors,
                          "diagonal_m": diagonal, "transfer_s": transfer_s})
@@ -101,8 +120,10 @@ def run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
                   f"{summary.failures_by_reason} {summary.seconds:.0f}s", file=sys.stderr, flush=True)
         if mesh_index < args["throughput_meshes"]:
             summary = generate_for_mesh(task, session, asset.mesh_path, variants["transferred"], args["poses"],
-                                        args["seed"], None, mesh_name=asset.name,
+                                        args["seed"], None, mesh_name=asset.name, check_keypoints=truth,
                                         config=GenerationConfig(simulate=False))
+            print(f"  {task} {asset.name} plan only: {summary.successes}/{summary.attempts} planned "
+                  f"{summary.seconds:.0f}s", file=sys.stderr, flush=True)
             rows.append({"task": task, "mesh": asset.name, "variant": "transferred", "simulated": False,
                          "summary": summary.to_json(episodes=True), "keypoint_error_m": errors,
                          "diagonal_m": diagonal, "transfer_s": transfer_s})
@@ -117,7 +138,8 @@ def prepare(task: str, storage: Path) -> None:
 
 def yield_table(rows: list[dict], tasks: list[str], variants: list[str]) -> str:
     lines = ["| task | target | " + " | ".join(f"yield, {v}" for v in variants)
-             + " | failures (ik / planning / task), transferred | keypoint error, transferred (mm, % of diagonal) |",
+             + " | failures (ik / planning / task / setup), transferred"
+             + " | keypoint error, transferred (mm, % of diag.) |",
              "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
     for task in tasks:
         cells = []
@@ -127,19 +149,28 @@ def yield_table(rows: list[dict], tasks: list[str], variants: list[str]) -> str:
             successes = sum(s["successes"] for s in sel)
             cells.append(f"{successes}/{attempts} = {successes / attempts:.0%}" if attempts else "-")
         sel = [r for r in rows if r["task"] == task and r["variant"] == "transferred" and r["simulated"]]
-        fails = {k: sum(r["summary"]["failures_by_reason"].get(k, 0) for r in sel) for k in ("ik", "planning", "task")}
+        fails = {k: sum(r["summary"]["failures_by_reason"].get(k, 0) for r in sel)
+                 for k in ("ik", "planning", "task", "setup")}
         errs = [e for r in sel for e in r["keypoint_error_m"].values()]
         rel = [e / r["diagonal_m"] for r in sel for e in r["keypoint_error_m"].values()]
         err = f"{1000 * sum(errs) / len(errs):.1f} mm, {100 * sum(rel) / len(rel):.1f} %" if errs else "-"
         lines.append(f"| {task} | {TARGETS.get(task, 0):.0%} | " + " | ".join(cells)
-                     + f" | {fails['ik']} / {fails['planning']} / {fails['task']} | {err} |")
+                     + f" | {fails['ik']} / {fails['planning']} / {fails['task']} / {fails['setup']} | {err} |")
     return "\n".join(lines)
 
 
 def throughput_table(rows: list[dict], tasks: list[str]) -> str:
-    stages = ("setup_s", "ik_s", "transition_s", "planning_s", "fk_s", "simulation_s", "write_s")
-    lines = ["| task | mode | trajectories | traj/s/core | s/traj | " + " | ".join(s[:-2] for s in stages) + " |",
-             "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in stages) + " |"]
+    """Trajectories per second of one single-threaded worker, with and without the simulator check.
+
+    ``setup`` (the task's environment, and for a mesh the simulator has not seen, its convex
+    decomposition: once per mesh, then cached) is shown apart, and the rate is given with it and
+    without it (as with many poses per mesh). ``ik`` and ``transitions`` are parts of ``planning`` and
+    overlap (a Cartesian transition solves IK), so they do not add up with it. ``other`` is the rest of
+    the wall time: loading the mesh, the grasp's turn and slide axis, drawing poses, assembling rows.
+    """
+    lines = ["| task | mode | trajectories | traj/s/core | traj/s/core, setup excluded | s/traj | setup | planning "
+             "| of it: ik | of it: transitions | fk | simulation | write | other |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for task in tasks:
         for simulated in (True, False):
             sel = [r["summary"] for r in rows if r["task"] == task and r["variant"] == "transferred"
@@ -148,19 +179,33 @@ def throughput_table(rows: list[dict], tasks: list[str]) -> str:
                 continue
             n = sum(s["attempts"] for s in sel)
             seconds = sum(s["seconds"] for s in sel)
-            parts = {k: sum(s["timings_s"].get(k, 0.0) for s in sel) for k in stages}
-            # planning_s includes ik and transitions: show what is left of it on its own
-            parts["planning_s"] -= parts["ik_s"] + parts["transition_s"]
-            shares = " | ".join(f"{100 * parts[k] / seconds:.0f} %" for k in stages)
+            parts = {k: sum(s["timings_s"].get(k, 0.0) for s in sel)
+                     for k in ("setup_s", "planning_s", "ik_s", "transition_s", "fk_s", "simulation_s", "write_s")}
+            parts["other_s"] = seconds - sum(parts[k] for k in ("setup_s", "planning_s", "fk_s", "simulation_s",
+                                                                "write_s"))
+            shares = " | ".join(f"{100 * v / seconds:.0f} %" for v in parts.values())
             mode = "plan + simulate" if simulated else "plan only"
-            lines.append(f"| {task} | {mode} | {n} | {n / seconds:.3f} | {seconds / n:.2f} | {shares} |")
+            lines.append(f"| {task} | {mode} | {n} | {n / seconds:.3f} | {n / (seconds - parts['setup_s']):.3f} "
+                         f"| {seconds / n:.1f} | {shares} |")
     return "\n".join(lines)
+
+
+def merged_rows(runs: list[list[dict]]) -> list[dict]:
+    """Rows of several runs, one per (task, mesh, variant, simulated): a later run's row replaces an earlier
+    one's (a mesh re-measured after a fix counts once, as measured last); other meshes add up."""
+    chosen: dict[tuple[str, str, str, bool], dict] = {}
+    for rows in runs:
+        for row in rows:
+            chosen[(row["task"], row["mesh"], row["variant"], row["simulated"])] = row
+    return list(chosen.values())
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="+", default=list(IN_CATEGORY + CROSS_CATEGORY))
     parser.add_argument("--meshes", type=int, default=10)
+    parser.add_argument("--mesh-offset", type=int, default=0,
+                        help="start at this mesh index (generator seed 1000 + offset): add meshes to a run")
     parser.add_argument("--poses", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
@@ -168,8 +213,20 @@ def main() -> int:
     parser.add_argument("--throughput", type=int, default=0, metavar="MESHES",
                         help="also time a plan-only pass on the first MESHES meshes of each task")
     parser.add_argument("--storage", type=Path, default=Path("storage/benchmarks/generation"))
-    parser.add_argument("--json", type=Path, help="write every row (with per-episode outcomes) here")
+    parser.add_argument("--json", type=Path, help="write every row (with per-episode outcomes) here, "
+                        "after every finished (task, mesh)")
+    parser.add_argument("--report", type=Path, nargs="+", metavar="JSON",
+                        help="print the tables of saved --json files (finished or cut short) and exit; a (task, "
+                             "mesh, variant) measured in several files counts once, from the last")
     args = parser.parse_args()
+    if args.report:
+        rows = merged_rows([json.loads(path.read_text())["rows"] for path in args.report])
+        tasks = [t for t in args.tasks if any(r["task"] == t for r in rows)]
+        variants = [v for v in VARIANTS if any(r["variant"] == v for r in rows)]
+        print(yield_table(rows, tasks, variants))
+        print()
+        print(throughput_table(rows, tasks))
+        return 0
 
     from affordgen_ops.conventions import TASKS
 
@@ -181,15 +238,24 @@ def main() -> int:
         prepare(task, args.storage)
     unit_args = {"storage": str(args.storage), "poses": args.poses, "seed": args.seed, "variants": args.variants,
                  "throughput_meshes": args.throughput}
-    units = [(t, i) for t in args.tasks for i in range(args.meshes)]
+    units = [(t, i) for t in args.tasks for i in range(args.mesh_offset, args.mesh_offset + args.meshes)]
     rows: list[dict] = []
+
+    def keep(result: list[dict]) -> None:
+        """Every finished unit is saved at once: a run cut short still leaves what it measured."""
+        rows.extend(result)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows,
+                                             "complete": False}, indent=1))
+
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             for result in pool.map(run_unit, *zip(*units, strict=True), [unit_args] * len(units)):
-                rows.extend(result)
+                keep(result)
     else:
         for task, i in units:
-            rows.extend(run_unit(task, i, unit_args))
+            keep(run_unit(task, i, unit_args))
     wall = time.perf_counter() - start
     print(f"\n### Yield: {args.meshes} generated meshes x {args.poses} poses per task, seed {args.seed}\n")
     print(yield_table(rows, args.tasks, args.variants))
@@ -199,7 +265,8 @@ def main() -> int:
     print(f"\nwall time {wall / 60:.1f} min with {args.jobs} worker(s)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1))
+        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows,
+                                         "complete": True, "wall_s": wall}, indent=1))
     return 0
 
 

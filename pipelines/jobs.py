@@ -1,4 +1,11 @@
-"""Jobs: one per mesh category, selecting every asset partitioned by that category's meshes."""
+"""Jobs: per mesh category, one for the fast per-mesh stages and one for demonstration generation.
+
+``<category>_meshes_job`` (what the library sensor launches for a new or changed mesh) selects every
+asset partitioned by that category's meshes except ``<task>/trajectories``; ``<category>_trajectories_job``
+selects those. Generation is minutes of simulation per mesh and needs a source demonstration recorded
+with the expert (``source_demos`` with ``episodes >= 1``), so a new mesh must not start it unasked, and
+a library scan must keep taking seconds.
+"""
 
 from __future__ import annotations
 
@@ -7,18 +14,43 @@ from dagster._core.definitions.unresolved_asset_job_definition import Unresolved
 
 from pipelines.partitions import mesh_partitions
 
+#: The last part of a generation asset's key (``assets.trajectories.TRAJECTORIES_STAGE``).
+GENERATION_STAGE = "trajectories"
+
 
 def category_job_name(category: str) -> str:
     return f"{category}_meshes_job"
 
 
-def build_category_job(category: str, assets: list[dg.AssetsDefinition]) -> UnresolvedAssetJobDefinition:
-    """The job a new mesh of ``category`` runs: canonicalisation and every per-task stage of that mesh."""
+def trajectories_job_name(category: str) -> str:
+    return f"{category}_trajectories_job"
+
+
+def _category_keys(category: str, assets: list[dg.AssetsDefinition]) -> list[dg.AssetKey]:
     partitions = mesh_partitions(category)
-    keys = [key for a in assets if a.partitions_def == partitions for key in a.keys]
+    return [key for a in assets if a.partitions_def == partitions for key in a.keys]
+
+
+def build_category_job(category: str, assets: list[dg.AssetsDefinition]) -> UnresolvedAssetJobDefinition:
+    """The job a new mesh of ``category`` runs: canonicalisation and every per-task stage of that mesh
+    short of generating demonstrations."""
+    keys = [k for k in _category_keys(category, assets) if k.path[-1] != GENERATION_STAGE]
     return dg.define_asset_job(
         category_job_name(category),
         selection=dg.AssetSelection.assets(*keys),
-        partitions_def=partitions,
-        description=f"Everything one {category} mesh flows into, for one partition.",
+        partitions_def=mesh_partitions(category),
+        description=f"Everything one {category} mesh flows into, for one partition, except generation.",
+    )
+
+
+def build_trajectories_job(category: str, assets: list[dg.AssetsDefinition]) -> UnresolvedAssetJobDefinition | None:
+    """Every task's simulation-checked demonstrations on one ``category`` mesh (None: no task uses it)."""
+    keys = [k for k in _category_keys(category, assets) if k.path[-1] == GENERATION_STAGE]
+    if not keys:
+        return None
+    return dg.define_asset_job(
+        trajectories_job_name(category),
+        selection=dg.AssetSelection.assets(*keys),
+        partitions_def=mesh_partitions(category),
+        description=f"Generate and simulation-check every task's demonstrations on one {category} mesh.",
     )

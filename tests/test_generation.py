@@ -249,3 +249,38 @@ def test_cli_refuses_a_missing_mesh(tmp_path: Path, capsys):
     code = main(["generate", "--task", "mug-hang", "--mesh", str(tmp_path / "none.obj"), "--storage", str(tmp_path)])
     assert code == 2
     assert "none.obj: file not found" in capsys.readouterr().err
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_cli_a_bad_mesh_costs_only_itself(knife_source: Path, tmp_path: Path, capsys):
+    """An unreadable file among good ones: one line naming it, the other mesh still generated, exit 1."""
+    from affordgen_ops.cli import main
+
+    storage = knife_source.parent.parent
+    bad = tmp_path / "broken knife.obj"
+    bad.write_bytes(b"")
+    good = REPO / "data" / "meshes" / "knife" / "knife_001.obj"
+    code = main(["generate", "--task", "knife-cut", "--mesh", str(bad), "--mesh", str(good), "--keypoints",
+                 "sidecar", "--poses", "1", "--seed", "0", "--storage", str(storage), "--out", str(tmp_path / "out"),
+                 "--no-record", "--no-sim", "--json"])
+    captured = capsys.readouterr()
+    assert code == 1
+    errors = [line for line in captured.err.splitlines() if line.startswith("affordgen: error:")]
+    assert len(errors) == 1 and "broken knife" in errors[0]
+    report = json.loads(captured.out)
+    assert "error" in report["meshes"]["broken_knife"]
+    assert report["meshes"]["knife_001"]["attempts"] == 1 and report["attempts"] == 1
+
+
+def test_grasp_slides_along_a_bar_and_not_on_a_round_patch():
+    """A handle's bar (long in z, seen along the approach x) may be slid along; a cube's face may not."""
+    import trimesh
+
+    from affordgen_ops.trajectories.plan import grasp_slide_axis
+
+    bar = trimesh.creation.box(extents=(0.01, 0.012, 0.08))
+    axis = grasp_slide_axis(bar, np.array([-0.005, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    assert abs(abs(axis[2]) - 1.0) < 1e-3
+    cube = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    assert not np.any(grasp_slide_axis(cube, np.array([-0.025, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])))

@@ -83,15 +83,41 @@ def _sidecar_target(mesh_file: Path, category: str, out_dir: Path):
     return CanonicalTarget(Path(mesh_file), out, mesh, transform), points
 
 
+def _one_mesh(args: argparse.Namespace, spec, session, source_dir: Path, out_dir: Path, path: Path, name: str,
+              config):
+    """Canonicalise one file, give it the task's points and generate on it; its bad input raises
+    ``MeshInputError`` naming it."""
+    from affordgen_ops.trajectories.generate import generate_for_mesh
+    from affordgen_ops.trajectories.targets import canonical_target, transferred_keypoints, write_keypoints
+
+    if args.keypoints == "sidecar":
+        target, points = _sidecar_target(path, spec.category, out_dir)
+    else:
+        target = canonical_target(path, spec.category, out_dir)
+        if args.keypoints == "transfer":
+            points = transferred_keypoints(args.task, source_dir, target.mesh, target.raw_to_canonical)
+        else:
+            from affordgen_ops.task_source import read_task_source
+
+            own = read_task_source(source_dir).keypoints_for_target()
+            points = {k: {"canonical": v.tolist(), "confidence": 1.0} for k, v in own.items()}
+    write_keypoints(out_dir / "keypoints.json", points)
+
+    def progress(i: int, n: int, outcome) -> None:
+        if not args.json:
+            verdict = "ok" if outcome.success else f"{outcome.failure_reason}: {outcome.failure_detail}"
+            print(f"  {name} {i + 1}/{n}: {verdict}", file=sys.stderr)
+
+    summary = generate_for_mesh(
+        args.task, session, target.mesh_path, {k: v["canonical"] for k, v in points.items()},
+        args.poses, args.seed, out_dir / "trajectories.parquet", mesh_name=name, config=config,
+        progress=progress)
+    return summary, points
+
+
 def run_generate(args: argparse.Namespace) -> int:
-    from affordgen_ops.trajectories.generate import GenerationConfig, GenerationSession, generate_for_mesh
-    from affordgen_ops.trajectories.targets import (
-        canonical_target,
-        default_storage_root,
-        ensure_task_source,
-        transferred_keypoints,
-        write_keypoints,
-    )
+    from affordgen_ops.trajectories.generate import GenerationConfig, GenerationSession
+    from affordgen_ops.trajectories.targets import default_storage_root, ensure_task_source
 
     spec = TASKS[args.task]
     if args.poses < 1:
@@ -108,29 +134,12 @@ def run_generate(args: argparse.Namespace) -> int:
     totals = {"attempts": 0, "successes": 0, "failures_by_reason": {}}
     with GenerationSession(args.task, demos, config.planning) as session:
         for path, name in zip(args.mesh, _names(args.mesh), strict=True):
-            out_dir = out_root / name
-            if args.keypoints == "sidecar":
-                target, points = _sidecar_target(path, spec.category, out_dir)
-            else:
-                target = canonical_target(path, spec.category, out_dir)
-                if args.keypoints == "transfer":
-                    points = transferred_keypoints(args.task, source_dir, target.mesh, target.raw_to_canonical)
-                else:
-                    from affordgen_ops.task_source import read_task_source
-
-                    own = read_task_source(source_dir).keypoints_for_target()
-                    points = {k: {"canonical": v.tolist(), "confidence": 1.0} for k, v in own.items()}
-            write_keypoints(out_dir / "keypoints.json", points)
-
-            def progress(i: int, n: int, outcome, name: str = name) -> None:
-                if not args.json:
-                    verdict = "ok" if outcome.success else f"{outcome.failure_reason}: {outcome.failure_detail}"
-                    print(f"  {name} {i + 1}/{n}: {verdict}", file=sys.stderr)
-
-            summary = generate_for_mesh(
-                args.task, session, target.mesh_path, {k: v["canonical"] for k, v in points.items()},
-                args.poses, args.seed, out_dir / "trajectories.parquet", mesh_name=name, config=config,
-                progress=progress)
+            try:
+                summary, points = _one_mesh(args, spec, session, source_dir, out_root / name, path, name, config)
+            except MeshInputError as exc:  # one bad file costs its own mesh only, in one line naming it
+                print(f"affordgen: error: {exc}", file=sys.stderr)
+                report[name] = {"mesh_file": str(path), "error": str(exc), "attempts": 0, "successes": 0}
+                continue
             record = summary.to_json()
             record["mesh_file"] = str(path)
             record["keypoints"] = points
@@ -148,8 +157,11 @@ def run_generate(args: argparse.Namespace) -> int:
         print(f"{args.task}: yield {totals['successes']}/{totals['attempts']} = {overall:.0%}")
         print(f"{'mesh':<28} {'yield':>7} {'ik':>4} {'plan':>5} {'task':>5} {'seconds':>8}  parquet")
         for name, rec in report.items():
+            if "error" in rec:
+                print(f"{name:<28} error: {rec['error']}")
+                continue
             f = rec["failures_by_reason"]
             counts = f"{f.get('ik', 0):>4} {f.get('planning', 0):>5} {f.get('task', 0):>5}"
             print(f"{name:<28} {rec['successes']:>3}/{rec['attempts']:<3} {counts} {rec['seconds']:>8.1f}  "
                   f"{rec['out_parquet']}")
-    return 0
+    return 1 if any("error" in rec for rec in report.values()) else 0

@@ -36,12 +36,26 @@ from affordgen_ops.trajectories.plan import (
     PlanConfig,
     PlanError,
     fast_fk,
+    grasp_slide_axis,
+    grasp_turn,
 )
 from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_poses
-from affordgen_ops.trajectories.source import SourceTrajectory, load_source
+from affordgen_ops.trajectories.source import SourceTrajectory, goal_reference, load_source
 
 #: Bumped when what a generated parquet holds changes meaning (the asset's code version).
 GENERATION_VERSION = "1"
+
+#: Tasks that generation refuses, and why: better one clear line than trajectories that replay half a task.
+NOT_GENERATED = {
+    "shoe-organize": "two objects, each with its own grasp and skill; generation replays single-object "
+                     "demonstrations only (source.prepare_source takes the first grasp-and-skill segment)",
+}
+
+
+def check_generated(task: str) -> None:
+    """Raise ``AffordGenError`` for a task generation cannot do yet (``NOT_GENERATED``)."""
+    if task in NOT_GENERATED:
+        raise AffordGenError(f"{task}: demonstrations are not generated for this task yet ({NOT_GENERATED[task]})")
 
 
 @dataclass(frozen=True)
@@ -52,7 +66,8 @@ class GenerationConfig:
     seed: int = 0
     simulate: bool = True  #: run each trajectory in the simulator (off: plans only, for throughput)
     plan: PlanConfig = field(default_factory=PlanConfig)
-    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    #: the experts' planner settings, with the grasped object kept off the arm's own links
+    planning: PlanningConfig = field(default_factory=lambda: PlanningConfig(check_arm_links=True))
 
 
 @dataclass
@@ -70,6 +85,7 @@ class EpisodeOutcome:
     methods: dict[str, str] = field(default_factory=dict)  #: how each transition was found
     slowdown: dict[str, float] = field(default_factory=dict)  #: retiming of the replayed segments
     skill_turn_deg: float | None = None  #: the goal's symmetric turn the skill was replayed about
+    grasp_turn_deg: float = 0.0  #: how far the grasp was turned to the new handle (``plan.grasp_turn``)
     metrics: dict[str, float] = field(default_factory=dict)  #: the task's success measurements
     timings_s: dict[str, float] = field(default_factory=dict)
 
@@ -155,11 +171,12 @@ class GenerationSession:
     def __init__(self, task: str, demo_paths: Sequence[Path], planning: PlanningConfig | None = None) -> None:
         if task not in TASKS:
             raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
+        check_generated(task)
         if not demo_paths:
             raise AffordGenError(f"{task}: no source demonstration to replay")
         self.spec = TASKS[task]
         self.demo_paths = [Path(p) for p in demo_paths]
-        self.planning = planning or PlanningConfig()
+        self.planning = planning or PlanningConfig(check_arm_links=True)
         self.env = None
         self.arm = None
         self.fk = None
@@ -237,6 +254,7 @@ def generate_for_mesh(
     mesh_name: str = "",
     config: GenerationConfig | None = None,
     progress: Callable[[int, int, EpisodeOutcome], None] | None = None,
+    check_keypoints: Mapping[str, Sequence[float]] | None = None,
 ) -> GenerationSummary:
     """Generate ``poses`` trajectories of ``task`` on one mesh and write them to ``out_parquet``.
 
@@ -244,6 +262,11 @@ def generate_for_mesh(
     replayed), a list of demonstration files, or a ``GenerationSession`` to reuse. The mesh is a
     canonical-frame file of the task's category; ``target_keypoints`` are canonical, under the task's
     names (``TASKS[task].affording_point`` / ``function_point``). ``out_parquet`` None writes nothing.
+
+    The trajectories are planned from ``target_keypoints``; the simulator's success check reads the
+    mesh's points too (where the spout is, how large the handle's hole), from ``check_keypoints`` when
+    given -- the benchmark passes the mesh's ground truth, so that planning with wrong points cannot
+    also make the check lenient -- else from ``target_keypoints``, all the pipeline knows.
     """
     base = config or GenerationConfig()
     config = GenerationConfig(poses=poses, seed=seed, simulate=base.simulate, plan=base.plan, planning=base.planning)
@@ -252,6 +275,7 @@ def generate_for_mesh(
     spec = TASKS.get(task)
     if spec is None:
         raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
+    check_generated(task)
     start = time.perf_counter()
     own_session = not isinstance(source, GenerationSession)
     if own_session:
@@ -261,15 +285,19 @@ def generate_for_mesh(
         session = source
         if session.spec.name != task:
             raise AffordGenError(f"the session is for {session.spec.name}, not {task}")
-    asset = target_asset(spec, Path(target_mesh_path), target_keypoints, mesh_name)
+    planned = {k: np.asarray(v, dtype=float) for k, v in target_keypoints.items()}
+    for key in (spec.affording_point, spec.function_point):
+        if key not in planned or planned[key].shape != (3,) or not np.all(np.isfinite(planned[key])):
+            raise MeshInputError(Path(target_mesh_path), f"{task} needs the keypoint {key!r} as three finite numbers")
+    asset = target_asset(spec, Path(target_mesh_path), check_keypoints or target_keypoints, mesh_name)
     mesh = mesh_name or asset.name
     try:
         session.use(asset)
-        summary, rows = _generate(session, spec, asset, mesh, config, progress)
+        summary, rows = _generate(session, spec, asset, planned, mesh, config, progress)
         summary.timings_s["setup_s"] = session.setup_s
         if out_parquet is not None:
             t0 = time.perf_counter()
-            _write(summary, rows, out_parquet, config, asset)
+            _write(summary, rows, out_parquet, config, asset, planned)
             summary.timings_s["write_s"] = time.perf_counter() - t0
             summary.out_parquet = Path(out_parquet)
     finally:
@@ -279,8 +307,8 @@ def generate_for_mesh(
     return summary
 
 
-def _generate(session: GenerationSession, spec: TaskSpec, asset, mesh: str, config: GenerationConfig,
-              progress) -> tuple[GenerationSummary, list]:
+def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray], mesh: str,
+              config: GenerationConfig, progress) -> tuple[GenerationSummary, list]:
     from affordgen_ops.trajectories.simcheck import drive_lag_s, run_episode
     from affordgen_ops.trajectories.store import EpisodeRows
 
@@ -288,18 +316,32 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, mesh: str, conf
     planner = session.episode_planner(config.plan)
     region = u._object_regions()[0]
     poses = sample_poses(region, config.poses, config.seed, mesh)
-    goal = u.goal_matrix()
+    goal = u.goal_matrix() @ goal_reference(spec.name)
     lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
-    aff = asset.keypoint(spec.affording_point)
-    fun = asset.keypoint(spec.function_point)
+    aff = planned[spec.affording_point]
+    fun = planned[spec.function_point]
     totals = dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
     outcomes: list[EpisodeOutcome] = []
     rows: list[EpisodeRows] = []
+    target_mesh = asset.load_mesh() if config.plan.adapt_grasp else None
+    adjusts: dict[int, np.ndarray] = {}
+    slides: dict[int, np.ndarray] = {}
     for i, pose in enumerate(poses):
         ep_seed = episode_seed(config.seed, mesh, i)
-        src = session.sources[i % len(session.sources)]
+        k = i % len(session.sources)
+        src = session.sources[k]
+        if k not in adjusts:
+            source_mesh = src.load_mesh() if config.plan.adapt_grasp else None
+            adjusts[k] = np.eye(4) if source_mesh is None else grasp_turn(
+                source_mesh, src.affording_point, target_mesh, aff, src.approach())
+        if k not in slides:
+            slides[k] = grasp_slide_axis(target_mesh if target_mesh is not None else asset.load_mesh(), aff,
+                                         src.approach()) if config.plan.slide_grasp else np.zeros(3)
         outcome = EpisodeOutcome(i, ep_seed, pose, src.path.name, None, "", "")
-        episode = Episode(src, aff, fun, pose.matrix(0.0), goal)
+        outcome.grasp_turn_deg = round(float(np.degrees(np.arctan2(adjusts[k][1, 0], adjusts[k][0, 0]))), 1) \
+            if np.allclose(adjusts[k][2, :3], [0, 0, 1]) else round(float(np.degrees(np.arccos(
+                np.clip((np.trace(adjusts[k][:3, :3]) - 1) / 2, -1, 1)))), 1)
+        episode = Episode(src, aff, fun, pose.matrix(0.0), goal, adjusts[k], slides[k])
         if config.simulate:
             run = run_episode(session.env, planner, episode, pose, ep_seed, lead)
             totals["simulation_s"] += run.simulation_s
@@ -349,14 +391,16 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, mesh: str, conf
     return summary, rows
 
 
-def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: GenerationConfig, asset) -> None:
+def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: GenerationConfig, asset,
+           planned: dict[str, np.ndarray]) -> None:
     from affordgen_ops.trajectories.store import write_trajectories
 
     metadata = {
         "version": GENERATION_VERSION,
         "task": summary.task, "mesh": summary.mesh, "seed": config.seed, "poses": config.poses,
         "mesh_file": str(asset.mesh_path), "mesh_identity": asset.identity,
-        "keypoints": {k: np.asarray(v, dtype=float).tolist() for k, v in asset.keypoints.items()},
+        "keypoints": {k: np.asarray(v, dtype=float).tolist() for k, v in planned.items()},
+        "check_keypoints": {k: np.asarray(v, dtype=float).tolist() for k, v in asset.keypoints.items()},
         "plan_config": asdict(config.plan), "simulated": config.simulate,
         "summary": summary.to_json(), "episodes": [e.to_json() for e in summary.episodes],
     }

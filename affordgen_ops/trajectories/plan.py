@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import trimesh
@@ -71,6 +71,9 @@ class PlanConfig:
     lift_m: float = 0.08  #: straight up after the grasp, before the transition proper
     transition_settle_steps: int = 3  #: steps holding a transition's end, so the next stage starts at rest
     settle_steps: int = 40  #: steps holding the skill's last targets (a released object comes to rest)
+    max_extra_settle_steps: int = 100  #: more holding, in the simulator, while the object still moves
+    rest_speed_m_s: float = 0.01  #: ... faster than this
+    rest_angular_speed_rad_s: float = 0.2  #: ... or turning faster than this
     closed_loop: bool = True  #: re-plan from the grip measured in the simulator (``simcheck``)
     regrasp_tolerance_m: float = 0.002  #: re-plan the skill when the measured grip moves its function point more
     track_lead: bool = True  #: command targets ahead by the joint drives' lag (``EpisodePlan.actions``)
@@ -83,6 +86,11 @@ class PlanConfig:
     ik_branches: int = 6  #: seeded random IK restarts tried when the nearest solution cannot follow a segment
     turn_step_deg: float = 15.0  #: turns tried about a rotationally symmetric goal (a cup)
     max_turns: int = 6  #: at most this many of the goal's symmetric turns are tried, least hand rotation first
+    adapt_grasp: bool = True  #: turn the grasp to the new handle's long direction (``grasp_turn``)
+    #: slide an unreachable grasp along the handle's long direction (``EpisodePlanner.reach_sliding``)
+    slide_grasp: bool = True
+    grasp_slide_step_m: float = 0.005
+    max_grasp_slide_m: float = 0.015
     arrival_tolerance_rad: float = 0.05  #: a Cartesian transition must end this close to the chosen configuration
     object_point_spacing_m: float = 0.008
 
@@ -148,7 +156,8 @@ class EpisodePlan:
 def fast_fk(planner) -> Callable[[np.ndarray], np.ndarray]:
     """``arm_qpos -> 4x4`` world TCP pose, as ``ArmPlanner.fk`` but with the robot's base pose read once
     (the base never moves; reading it from the simulator is most of ``fk``'s time)."""
-    from affordgen_ops.sim.scene import actor_matrix, pose_matrix
+    from affordgen_ops.sim.scene import actor_matrix
+    from affordgen_ops.trajectories.arm import pose7_matrix
 
     base = actor_matrix(planner.env.agent.robot)
     model = planner.planner.pinocchio_model
@@ -157,8 +166,7 @@ def fast_fk(planner) -> Callable[[np.ndarray], np.ndarray]:
 
     def fk(qpos: np.ndarray) -> np.ndarray:
         model.compute_forward_kinematics(pad(np.array(qpos, dtype=float)))
-        local = np.asarray(model.get_link_pose(link))
-        return base @ pose_matrix(local[:3], local[3:])
+        return base @ pose7_matrix(model.get_link_pose(link))
 
     return fk
 
@@ -252,28 +260,37 @@ class EpisodePlanner:
         return np.vstack([path, np.repeat(path[-1:], self.config.transition_settle_steps, axis=0)])
 
     # ------------------------------------------------------------------ inverse kinematics
-    def ik_chain(self, name: str, targets: np.ndarray, seed_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint solutions (N, 7) of a pose sequence, each seeded by the previous; and the last full qpos."""
+    def ik_chain(self, name: str, targets: np.ndarray, seed_q: np.ndarray,
+                 optional_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Joint solutions (N, 7) of a pose sequence, each seeded by the previous; and the last full qpos.
+
+        Waypoints from ``optional_from`` on may be dropped: a path that cannot follow them ends where it
+        could (the retreat after a release: the object is placed, the hand need not back off exactly).
+        """
         start = time.perf_counter()
         try:
             q = np.asarray(seed_q, dtype=float)
             out = []
             for i, target in enumerate(targets):
                 solution = self.planner.ik(target, q, use_env=False)
-                if solution is None:
-                    raise PlanError(IK, f"no IK solution for {name} waypoint {i + 1}/{len(targets)} at "
-                                        f"{np.round(target[:3, 3], 3).tolist()}")
-                arm = np.asarray(solution, dtype=float)[self.arm_idx]
-                if out and np.abs(arm - out[-1]).max() > self.config.max_joint_step_rad:
+                arm = None if solution is None else np.asarray(solution, dtype=float)[self.arm_idx]
+                jump = 0.0 if arm is None or not out else float(np.abs(arm - out[-1]).max())
+                if arm is None or jump > self.config.max_joint_step_rad:
+                    if optional_from is not None and i >= optional_from and out:
+                        break
+                    if arm is None:
+                        raise PlanError(IK, f"no IK solution for {name} waypoint {i + 1}/{len(targets)} at "
+                                            f"{np.round(target[:3, 3], 3).tolist()}")
                     raise PlanError(IK, f"IK solution of {name} waypoint {i + 1}/{len(targets)} jumps by "
-                                        f"{np.abs(arm - out[-1]).max():.2f} rad")
+                                        f"{jump:.2f} rad")
                 out.append(arm)
                 q = np.asarray(solution, dtype=float)
             return np.asarray(out), q
         finally:
             self.timings["ik_s"] += time.perf_counter() - start
 
-    def feasible_chain(self, name: str, targets: np.ndarray, near_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def feasible_chain(self, name: str, targets: np.ndarray, near_q: np.ndarray,
+                       optional_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A continuous joint path through ``targets`` that starts collision-free, preferring the start
         configuration nearest ``near_q``; other IK branches (seeded random restarts) when that one runs
         into a joint limit or a jump part-way. Returns the path (N, 7) and its first full qpos."""
@@ -295,7 +312,7 @@ class EpisodePlanner:
                 continue
             tried.append(arm0)
             try:
-                arms, _ = self.ik_chain(name, targets, q0)
+                arms, _ = self.ik_chain(name, targets, q0, optional_from)
                 return arms, np.asarray(q0, dtype=float)
             except PlanError as exc:
                 first_error = first_error or exc
@@ -305,11 +322,14 @@ class EpisodePlanner:
                             f"{np.round(targets[0][:3, 3], 3).tolist()}")
 
     # ------------------------------------------------------------------ transitions
-    def transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool) -> tuple[np.ndarray, str]:
-        """A collision-free joint path (N, 7) from ``start_q`` to the configuration ``goal_q``; (path, method)."""
+    def transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool,
+                   cartesian: bool = True) -> tuple[np.ndarray, str]:
+        """A collision-free joint path (N, 7) from ``start_q`` to the configuration ``goal_q``; (path, method).
+        ``cartesian`` False skips the Cartesian paths (the caller has tried them already)."""
         start = time.perf_counter()
         try:
-            return self._transition(np.asarray(start_q, dtype=float), np.asarray(goal_q, dtype=float), carrying)
+            return self._transition(np.asarray(start_q, dtype=float), np.asarray(goal_q, dtype=float), carrying,
+                                    cartesian)
         finally:
             self.timings["transition_s"] += time.perf_counter() - start
 
@@ -348,10 +368,11 @@ class EpisodePlanner:
     def _screw(self, start_q: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         return self.planner.screw(goal, start_q, use_env=True)
 
-    def _transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool) -> tuple[np.ndarray, str]:
+    def _transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool,
+                    cartesian: bool) -> tuple[np.ndarray, str]:
         p = self.planner
         goal = self.fk(goal_q)
-        for path, method in self.cartesian_paths(start_q, goal):
+        for path, method in self.cartesian_paths(start_q, goal) if cartesian else ():
             if self._arrives(path, goal_q):
                 return path, method
         path = p.joint_line(goal_q, start_q, use_env=True)
@@ -364,7 +385,8 @@ class EpisodePlanner:
                         + (" with the object in hand" if carrying else ""))
 
     def transition_into(self, name: str, start_q: np.ndarray, targets: np.ndarray, carrying: bool,
-                        cartesian_only: bool = False) -> tuple[np.ndarray, str, np.ndarray, np.ndarray]:
+                        cartesian_only: bool = False,
+                        optional_from: int | None = None) -> tuple[np.ndarray, str, np.ndarray, np.ndarray]:
         """A transition from ``start_q`` into a replayed segment and the segment's joint path.
 
         A Cartesian path to the segment's first pose is taken when the segment can be followed from where
@@ -376,7 +398,7 @@ class EpisodePlanner:
             for path, method in self.cartesian_paths(start_q, targets[0]):
                 q_end = self.full_qpos(path[-1], start_q)
                 try:
-                    arms, _ = self.ik_chain(name, targets, q_end)
+                    arms, _ = self.ik_chain(name, targets, q_end, optional_from)
                 except PlanError:
                     continue
                 return path, method, arms, q_end
@@ -384,8 +406,8 @@ class EpisodePlanner:
             self.timings["transition_s"] += time.perf_counter() - start
         if cartesian_only:
             raise PlanError(PLANNING, f"no Cartesian transition into the {name} segment")
-        arms, q0 = self.feasible_chain(name, targets, start_q)
-        path, method = self.transition(start_q, q0, carrying)
+        arms, q0 = self.feasible_chain(name, targets, start_q, optional_from)
+        path, method = self.transition(start_q, q0, carrying, cartesian=False)
         return path, method, arms, q0
 
     def _checked_slerp(self, start_q: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
@@ -404,7 +426,10 @@ class EpisodePlanner:
                 return None
             arms.append(arm)
             q = np.asarray(solution, dtype=float)
-        return time_parameterise(np.asarray(arms), self.planner, self.dt)
+        try:
+            return time_parameterise(np.asarray(arms), self.planner, self.dt)
+        except RuntimeError:  # TOPP-RA found no feasible timing (a numerical failure, seen on a handbag):
+            return None  # this candidate is not taken, the next way of planning the transition is tried
 
     def _carrying(self, tcp_to_object: np.ndarray | None):
         """Context for planning with the object's hulls attached at ``tcp_to_object`` (None: nothing held)."""
@@ -429,21 +454,24 @@ class EpisodePlanner:
 
     # ------------------------------------------------------------------ the episode, stage by stage
     def grasp_targets(self, ep: Episode) -> np.ndarray:
-        """End-effector poses of the grasp segment on the new mesh at its pose."""
-        return transfer_grasp_segment(ep.source.grasp_poses, ep.source.object_init, ep.source.affording_point,
-                                      ep.affording_point, ep.object_pose)
+        """End-effector poses of the grasp segment on the new mesh at its pose (turned by ``ep.grasp_adjust``)."""
+        world = transfer_grasp_segment(ep.source.grasp_poses, ep.source.object_init, ep.source.affording_point,
+                                       ep.affording_point, ep.object_pose)
+        shift = np.eye(4)
+        shift[:3, 3] = ep.grasp_shift
+        return ep.object_pose @ shift @ ep.grasp_adjust @ invert(ep.object_pose) @ world
 
     def skill_targets(self, ep: Episode, turn_deg: float = 0.0, ee_in_object: np.ndarray | None = None) -> np.ndarray:
         """End-effector poses of the skill segment on the new mesh, about the goal turned by ``turn_deg``.
 
-        The skill's end-effector-to-function-point transform comes from the source's grip moved by the
-        affording-point offset, or, once the grip has been measured (``ee_in_object``: the end effector in
-        the object's frame while it holds it), from that measurement.
+        The new mesh's end-effector-to-function-point transform comes from its grip: the grasp segment's
+        grasp pose (``ee_in_object`` None) or, once the grip has been measured in the simulator
+        (``ee_in_object``: the end effector in the object's frame while it holds it), that measurement.
         """
         if ee_in_object is None:
-            ee_to_fun_new = ep.source.ee_to_fun_for(ep.affording_point, ep.function_point)
-        else:
-            ee_to_fun_new = ee_to_function_point(ee_in_object, ep.function_point)
+            grasp = self.grasp_targets(ep)[ep.source.bounds.grasp_step - ep.source.bounds.approach_start]
+            ee_in_object = invert(ep.object_pose) @ grasp
+        ee_to_fun_new = ee_to_function_point(ee_in_object, ep.function_point)
         reference = ep.goal_pose @ _rot_z(np.radians(turn_deg))
         return transfer_skill_segment(ep.source.skill_poses, ep.source.ee_to_fun(), ee_to_fun_new, ep.source.goal,
                                       reference)
@@ -482,6 +510,35 @@ class EpisodePlanner:
         arms, grip, factor = self.retime(arms, ep.source.grasp_gripper)
         return [first, PlannedSegment("grasp", arms, grip, "replay", factor)], self.full_qpos(arms[-1], q0)
 
+    def reach_sliding(self, ep: Episode) -> tuple[list[PlannedSegment], np.ndarray, Episode]:
+        """``reach``, and where the replayed grasp cannot be reached (no IK, or the hand in the table or
+        the goal), the same grasp slid along what it holds (``ep.slide_axis``: a handle's bar), nearest
+        first, up to ``config.max_grasp_slide_m`` either way. Returns the segments, the last qpos and the
+        episode as reached (its ``grasp_shift`` set), which the carry and the skill must then use.
+
+        Why: the affording point fixes *where along* a handle the source grasped, and a new mesh's handle
+        can sit lower (a short mug: the hand would go into the table) or the transferred point a few
+        millimetres off along it; a person slides the grip along the bar, which changes neither the grip's
+        orientation nor, through the measured end-effector-to-function-point transform, the skill.
+        """
+        try:
+            segments, q = self.reach(ep)
+            return segments, q, ep
+        except PlanError as first:
+            if not np.any(ep.slide_axis) or first.reason != IK:
+                raise
+            error = first
+        step, limit = self.config.grasp_slide_step_m, self.config.max_grasp_slide_m
+        for k in range(1, round(limit / step) + 1):
+            for sign in (1.0, -1.0):
+                slid = replace(ep, grasp_shift=ep.grasp_shift + sign * k * step * np.asarray(ep.slide_axis))
+                try:
+                    segments, q = self.reach(slid)
+                    return segments, q, slid
+                except PlanError:
+                    continue
+        raise error
+
     def carry(self, ep: Episode, q: np.ndarray, tcp_to_object: np.ndarray,
               ee_in_object: np.ndarray | None = None) -> tuple[PlannedSegment, np.ndarray, np.ndarray, float]:
         """Transition 1 -- lift, then to the skill's first configuration, the object's hulls attached -- and
@@ -504,8 +561,9 @@ class EpisodePlanner:
             for cartesian_only, turn in [(True, t) for t in turns] + [(False, t) for t in turns]:
                 targets = self.skill_targets(ep, turn, ee_in_object)
                 try:
-                    path, method, arms, q_skill = self.transition_into("skill", q, targets, carrying=True,
-                                                                       cartesian_only=cartesian_only)
+                    path, method, arms, q_skill = self.transition_into(
+                        "skill", q, targets, carrying=True, cartesian_only=cartesian_only,
+                        optional_from=ep.source.release_index)
                 except PlanError as exc:
                     if not cartesian_only:
                         first_error = first_error or exc
@@ -525,19 +583,20 @@ class EpisodePlanner:
         targets = self.skill_targets(ep, turn, ee_in_object)
         p.set_obstacles(self.static_points)
         with self._carrying(tcp_to_object):
+            release = ep.source.release_index
             if np.linalg.norm(self.fk(q)[:3, 3] - targets[0][:3, 3]) < 5e-4:
                 try:
-                    return None, self.ik_chain("skill", targets, q)[0]
+                    return None, self.ik_chain("skill", targets, q, release)[0]
                 except PlanError:
                     pass
-            path, method, arms, _ = self.transition_into("skill", q, targets, carrying=True)
+            path, method, arms, _ = self.transition_into("skill", q, targets, carrying=True, optional_from=release)
         path = self._settled(path)
         gripper = np.full(len(path), float(ep.source.grasp_gripper[-1]))
         return PlannedSegment("transition_1", path, gripper, "correction_" + method), arms
 
     def skill(self, ep: Episode, arms: np.ndarray, turn: float = 0.0) -> PlannedSegment:
         """The replayed skill segment (its joint path from ``carry``), then ``settle_steps`` holding its end."""
-        arms, grip, factor = self.retime(arms, ep.source.skill_gripper)
+        arms, grip, factor = self.retime(arms, ep.source.skill_gripper[: len(arms)])
         hold = self.config.settle_steps
         arms = np.vstack([arms, np.repeat(arms[-1:], hold, axis=0)])
         grip = np.concatenate([grip, np.repeat(grip[-1:], hold)])
@@ -546,7 +605,7 @@ class EpisodePlanner:
     def plan(self, ep: Episode, seed: int) -> EpisodePlan:
         """The whole trajectory, open loop: the grip assumed to be where the grasp segment puts it."""
         self.reseed(seed)
-        segments, q = self.reach(ep)
+        segments, q, ep = self.reach_sliding(ep)
         carry, arms, _, turn = self.carry(ep, q, invert(self.fk(q)) @ ep.object_pose)
         segments += [carry, self.skill(ep, arms, turn)]
         return EpisodePlan(segments, ep.object_pose, self.dt, dict(self.timings))
@@ -568,6 +627,70 @@ class Episode:
     function_point: np.ndarray
     object_pose: np.ndarray  #: T', 4x4
     goal_pose: np.ndarray  #: 4x4
+    grasp_adjust: np.ndarray = field(default_factory=lambda: np.eye(4))  #: ``grasp_turn``'s, object frame
+    #: unit direction (object frame) along which the grasp may slide on what it holds (``grasp_slide_axis``);
+    #: zeros: it may not
+    slide_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    grasp_shift: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: the slide taken, object frame, m
+
+
+def local_axis(mesh: trimesh.Trimesh, point: np.ndarray, normal: np.ndarray, radius: float,
+               slab: float = 0.006) -> tuple[np.ndarray, float]:
+    """The long direction of the surface around ``point`` seen along ``normal``, and how elongated it is
+    (ratio of its two spreads; near 1 for a round patch). Only the surface within ``slab`` of the point
+    along ``normal`` counts -- what the fingers can reach, not a blade below the handle."""
+    samples, _ = trimesh.sample.sample_surface_even(mesh, 20000, seed=0)
+    n = normal / np.linalg.norm(normal)
+    rel = samples - point
+    depth = rel @ n
+    flat = rel - np.outer(depth, n)
+    keep = (np.abs(depth) < slab) & (np.linalg.norm(flat, axis=1) < radius)
+    flat = flat[keep]
+    if len(flat) < 10:
+        return np.zeros(3), 1.0
+    _, spread, vt = np.linalg.svd(flat - flat.mean(axis=0), full_matrices=False)
+    return vt[0], float(spread[0] / max(spread[1], 1e-9))
+
+
+def grasp_turn(source_mesh: trimesh.Trimesh, source_point: np.ndarray, target_mesh: trimesh.Trimesh,
+               target_point: np.ndarray, approach: np.ndarray, radius: float = 0.03,
+               min_elongation: float = 1.5) -> np.ndarray:
+    """A turn (4x4, object frame) of the grasp about its approach axis through the new affording point.
+
+    The paper moves the grasp with the affording point and keeps its orientation. Where what is grasped
+    runs another way on the new mesh -- a knife's handle along the blade, a panel saw's closed grip
+    across it -- the fingers would close along the handle instead of across it. The grasp is therefore
+    turned by the angle between the long directions of the two surfaces around the affording points,
+    seen along the approach (modulo a half turn); no turn where either patch is roundish.
+    """
+    from affordgen_ops.experts.base import rot_axis
+
+    n = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
+    d_s, e_s = local_axis(source_mesh, np.asarray(source_point, dtype=float), n, radius)
+    d_t, e_t = local_axis(target_mesh, np.asarray(target_point, dtype=float), n, radius)
+    out = np.eye(4)
+    if min(e_s, e_t) < min_elongation:
+        return out
+    angle = float(np.arctan2(np.dot(np.cross(d_s, d_t), n), np.dot(d_s, d_t)))
+    angle = (angle + np.pi / 2) % np.pi - np.pi / 2  # a grip's long direction has no sign
+    turn = np.eye(4)
+    turn[:3, :3] = rot_axis(n, angle)
+    shift, back = np.eye(4), np.eye(4)
+    shift[:3, 3] = target_point
+    back[:3, 3] = -np.asarray(target_point, dtype=float)
+    return shift @ turn @ back
+
+
+def grasp_slide_axis(target_mesh: trimesh.Trimesh, target_point: np.ndarray, approach: np.ndarray,
+                     radius: float = 0.03, min_elongation: float = 1.5) -> np.ndarray:
+    """The direction (object frame, unit) a grasp at ``target_point`` may slide along: the long direction
+    of the surface the fingers reach, seen along the approach (``local_axis``), where that surface is a
+    bar (elongated); zeros where it is roundish, and a slide would leave what is held."""
+    n = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
+    axis, elongation = local_axis(target_mesh, np.asarray(target_point, dtype=float), n, radius)
+    if elongation < min_elongation or not np.any(axis):
+        return np.zeros(3)
+    return axis / np.linalg.norm(axis)
 
 
 def _rot_z(angle: float) -> np.ndarray:

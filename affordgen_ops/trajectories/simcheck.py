@@ -187,7 +187,7 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
                           planner.timings)
 
     try:
-        segments, q = planner.reach(episode)
+        segments, q, episode = planner.reach_sliding(episode)  # the grasp as reached (slid, if it had to be)
         run.run(segments)
         if not run.holding():
             return finish(False, "task", "the gripper closed but does not hold the object")
@@ -206,7 +206,15 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
                     fix = None  # the skill as planned at the grasp: a grip error, no worse than open loop
                 if fix is not None:
                     run.run([fix])
-        run.run([planner.skill(episode, arms, turn)])
+        skill = planner.skill(episode, arms, turn)
+        run.run([skill])
+        hold = PlannedSegment("skill", np.repeat(skill.qpos[-1:], 10, axis=0), np.repeat(skill.gripper[-1:], 10),
+                              "settle", 1.0, turn)
+        for _ in range(config.max_extra_settle_steps // 10):  # a released object may still swing: let it settle
+            linear, angular = run.u.speeds()
+            if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
+                break
+            run.run([hold])
     except PlanError as failure:
         return finish(False, failure.reason, failure.detail)
     verdict = run.u.evaluate_state()

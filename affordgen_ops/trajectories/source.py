@@ -16,14 +16,15 @@ sent), not the measured ones: a replay commands joint targets too, so commanded 
 any tracking lag of the source is reproduced rather than added twice.
 
 Cross-category tasks replay a demonstration recorded on another category (mug pouring from teapot
-pouring): the source object's frame is turned into the target category's canonical frame by the task's
-``source_alignment`` (``conventions.TaskSpec``), the same turn ``task_source.TaskSource`` applies to the
-source mesh and its points, so every pose and point here is in the target category's terms.
+pouring): for the grasp, the source object's frame is turned into the target category's canonical frame
+by the task's ``source_alignment`` (``conventions.TaskSpec``), the same turn ``task_source.TaskSource``
+applies to the source mesh and its points; for the skill, by that turn's part about the vertical only
+(``skill_alignment``), so that the target keeps its own up while it acts on the goal.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ import numpy as np
 from affordgen_ops.conventions import TASKS, TaskSpec
 from affordgen_ops.demos import Demo, DemoError, read_demo
 from affordgen_ops.errors import AffordGenError
-from affordgen_ops.trajectories.replay import ee_to_function_point, invert, translate_local
+from affordgen_ops.trajectories.replay import ee_to_function_point, invert
 
 #: The end effector counts as resting when its commanded position moves less than this per control step.
 REST_STEP_M = 0.0015
@@ -115,10 +116,23 @@ class SourceTrajectory:
     ee: np.ndarray  #: (T, 4, 4) commanded TCP poses, world
     gripper: np.ndarray  #: (T,) gripper command (+1 open, -1 closed)
     object_init: np.ndarray  #: 4x4, the object's (aligned) frame resting on the table when grasped
-    object_at_skill: np.ndarray  #: 4x4, the object's (aligned) frame, measured, when the skill starts
-    goal: np.ndarray  #: 4x4, the goal object's pose when the skill starts
+    object_at_skill: np.ndarray  #: 4x4, the object's frame (skill-aligned), measured, when the skill starts
+    goal: np.ndarray  #: 4x4, the goal's working point (``goal_reference``) in the world when the skill starts
     affording_point: np.ndarray  #: aligned object frame
-    function_point: np.ndarray
+    function_point: np.ndarray  #: skill-aligned object frame
+    mesh_path: Path | None = None  #: the demonstrated object's mesh (its own canonical frame), if recorded
+    alignment: np.ndarray = field(default_factory=lambda: np.eye(4))  #: its canonical frame -> the target's
+    skill_alignment: np.ndarray = field(default_factory=lambda: np.eye(4))  #: ``skill_alignment`` of the task
+
+    def load_mesh(self):
+        """The demonstrated object's mesh in the target category's frame, or None if unknown."""
+        import trimesh
+
+        if self.mesh_path is None or not Path(self.mesh_path).is_file():
+            return None
+        mesh = trimesh.load(self.mesh_path, force="mesh", process=False)
+        mesh.apply_transform(self.alignment)
+        return mesh
 
     @property
     def grasp_poses(self) -> np.ndarray:
@@ -140,18 +154,25 @@ class SourceTrajectory:
         b = self.bounds
         return self.gripper[b.skill_start : b.skill_end]
 
+    @property
+    def release_index(self) -> int | None:
+        """Index in the skill segment where the gripper opens (the object let go), or None if it never does."""
+        grip = self.skill_gripper
+        opened = np.nonzero((grip[1:] > 0) & (grip[:-1] <= 0))[0]
+        return int(opened[0]) + 1 if len(opened) else None
+
     def ee_in_hand(self) -> np.ndarray:
-        """The end effector in the object's frame while it holds it (measured when the skill starts)."""
+        """The end effector in the object's (skill-aligned) frame while it holds it, measured when the skill
+        starts: the grip as the skill was performed with it, slips of the lift and carry included."""
         return invert(self.object_at_skill) @ self.ee[self.bounds.skill_start]
 
     def ee_to_fun(self) -> np.ndarray:
         """``T_ee^fun`` of the source: its function point seen from its end effector during the skill."""
         return ee_to_function_point(self.ee_in_hand(), self.function_point)
 
-    def ee_to_fun_for(self, affording_point: np.ndarray, function_point: np.ndarray) -> np.ndarray:
-        """``T_ee^fun'`` of a new mesh: the same grip moved by the affording-point offset, its own function point."""
-        in_hand = translate_local(self.ee_in_hand(), np.asarray(affording_point) - self.affording_point)
-        return ee_to_function_point(in_hand, function_point)
+    def approach(self) -> np.ndarray:
+        """The grasp's approach direction (the TCP's z) in the object's (aligned) frame at the grasp."""
+        return (invert(self.object_init) @ self.ee[self.bounds.grasp_step])[:3, 2]
 
 
 def demo_task_for(task: TaskSpec) -> str:
@@ -170,6 +191,23 @@ def alignment_matrix(task: TaskSpec) -> np.ndarray:
     """4x4 of ``task.source_alignment``."""
     out = np.eye(4)
     out[:3, :3] = np.asarray(task.source_alignment, dtype=float)
+    return out
+
+
+def skill_alignment(task: TaskSpec) -> np.ndarray:
+    """The turn about the vertical nearest to the task's ``source_alignment`` (4x4).
+
+    The source alignment says which part of the source object plays which part of the target: a mug's
+    side handle is a handbag's top handle, and the grasp follows it (coming from above). In the skill the
+    object must also keep its own up: a handbag threaded onto the prong as the mug was, but upright, not
+    lying on its side with its body sticking out of the fingers. So the skill's function-point frames
+    turn the source into the target by the alignment's part about the vertical alone (the identity for
+    mug to handbag, the half turn for teapot to mug).
+    """
+    a = np.asarray(task.source_alignment, dtype=float)
+    yaw = np.arctan2(a[1, 0] - a[0, 1], a[0, 0] + a[1, 1])
+    out = np.eye(4)
+    out[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
     return out
 
 
@@ -192,6 +230,7 @@ def prepare_source(demo: Demo, task: TaskSpec, fk, path: Path | str = "demo") ->
                               f"{seg.object_index})")
     align = alignment_matrix(task)
     unalign = invert(align)
+    skill_align = skill_alignment(task)
     ee = np.stack([fk(q[:7]) for q in demo.action])
     object_init = table_pose_matrix(demo.object_matrix(seg.grasp_step)) @ unalign
     try:
@@ -201,11 +240,39 @@ def prepare_source(demo: Demo, task: TaskSpec, fk, path: Path | str = "demo") ->
     return SourceTrajectory(
         path=path, task=task.name, demo_task=demo.task, bounds=bounds, ee=ee,
         gripper=np.asarray(demo.gripper_command, dtype=float),
-        object_init=object_init, object_at_skill=demo.object_matrix(seg.skill_start) @ unalign,
-        goal=_pose_matrix(demo.goal_pose[seg.skill_start]),
+        object_init=object_init, object_at_skill=demo.object_matrix(seg.skill_start) @ invert(skill_align),
+        goal=_pose_matrix(demo.goal_pose[seg.skill_start]) @ goal_reference(demo.task),
         affording_point=align[:3, :3] @ np.asarray(ann.affording_point, dtype=float),
-        function_point=align[:3, :3] @ np.asarray(ann.function_point, dtype=float),
+        function_point=skill_align[:3, :3] @ np.asarray(ann.function_point, dtype=float),
+        mesh_path=Path(demo.mesh["path"]) if demo.mesh.get("path") else None, alignment=align,
+        skill_alignment=skill_align,
     )
+
+
+def goal_reference(task_name: str) -> np.ndarray:
+    """4x4 in the goal's frame: where a task's skill is referenced -- the goal's named keypoint (the cup's
+    rim centre, the rack's prong tip, the food's top centre), goal-axis-aligned.
+
+    The same goal category comes in sizes (a handbag's rack is taller, with a longer prong, than a mug's;
+    a saw's food block is longer than a knife's), so a skill replayed from another task's demonstration
+    follows its function point relative to the goal's working point, not to the goal's base.
+    """
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from affordgen_ops.conventions import KEYPOINTS
+    from affordgen_ops.sim import goals, register_all
+
+    register_all()
+    spec = TASKS[task_name]
+    env_class = REGISTERED_ENVS[spec.env_id].cls
+    goal_types = (goals.Cup, goals.MugRack, goals.FoodBlock, goals.ShoeRack)
+    for klass in env_class.__mro__:
+        for value in vars(klass).values():
+            if isinstance(value, goal_types) and value.category == spec.goal_category:
+                out = np.eye(4)
+                out[:3, 3] = value.keypoints()[KEYPOINTS[spec.goal_category][0]]
+                return out
+    raise AffordGenError(f"{task_name}: no {spec.goal_category} geometry on {env_class.__name__}")
 
 
 def _pose_matrix(pq: np.ndarray) -> np.ndarray:

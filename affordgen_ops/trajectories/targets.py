@@ -93,9 +93,16 @@ def transferred_keypoints(task: str, source_dir: Path, target_mesh: trimesh.Trim
     from affordgen_ops.task_source import read_task_source
 
     source = read_task_source(Path(source_dir))
-    result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
-                                CorrespondenceConfig(), target_raw_to_canonical=raw_to_canonical)
     spec = TASKS[task]
+    config = CorrespondenceConfig()
+    if spec.source_category != spec.category:
+        # as the keypoint_correspondences asset does: the source arrives already turned into the target's
+        # frame (TaskSource.alignment), and the canonical-position vote prior holds only where proportions
+        # agree, so across categories it is dropped -- the command line and the benchmark transfer exactly
+        # as the pipeline does
+        config = config.replace(vote_prior_sigma=None)
+    result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
+                                config, target_raw_to_canonical=raw_to_canonical)
     out = {}
     for name in (spec.affording_point, spec.function_point):
         kp = result.keypoints[name]
@@ -105,3 +112,23 @@ def transferred_keypoints(task: str, source_dir: Path, target_mesh: trimesh.Trim
 
 def write_keypoints(path: Path, keypoints: dict[str, dict]) -> Path:
     return write_json_atomic(Path(path), keypoints)
+
+
+def keypoints_from_correspondence(path: Path, task: str) -> dict[str, np.ndarray]:
+    """The task's two points (canonical frame) from a ``keypoint_correspondences`` record
+    (``<storage>/keypoint_correspondences/<task>/<mesh>/correspondence.json``)."""
+    import json
+
+    from affordgen_ops.errors import MeshInputError
+
+    path = Path(path)
+    try:
+        record = json.loads(path.read_text())
+        points = record["keypoints"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise MeshInputError(path, f"not a readable correspondence record ({type(exc).__name__})") from None
+    spec = TASKS[task]
+    missing = [k for k in (spec.affording_point, spec.function_point) if k not in points]
+    if missing:
+        raise MeshInputError(path, f"no {', '.join(missing)} for {task}")
+    return {k: np.asarray(points[k]["canonical"], dtype=float) for k in (spec.affording_point, spec.function_point)}

@@ -1,0 +1,171 @@
+"""``<task>/trajectories``: simulation-checked demonstrations of one task on one mesh, one parquet per partition.
+
+Partitioned like ``<task>/keypoint_correspondences`` (one dynamic partition per mesh of the task's
+category), with every pose of that mesh inside the partition: adding a mesh generates that mesh only,
+and the poses a mesh gets depend on the seed and the mesh alone (``poses.sample_poses``), never on
+which other meshes exist. It reads the mesh's canonical record, its transferred keypoints and the task's
+source demonstrations; all the work is ``affordgen_ops.trajectories.generate_for_mesh``.
+
+A source without a successful demonstration fails the partition with one line saying how to record one
+(``source_demos`` records the expert only with ``episodes >= 1``): silently recording the expert here
+would make a trajectories run write into another asset's folder, and minutes of simulation would hide
+inside a step that is supposed to read its inputs.
+
+Generation is minutes of simulation per mesh, so it is not part of the per-category mesh job that the
+library sensor launches; ``<category>_trajectories_job`` (``pipelines.jobs``) runs it per partition.
+"""
+
+import io
+from pathlib import Path
+
+import dagster as dg
+
+from affordgen_ops.canonical_store import read_canonical
+from affordgen_ops.conventions import TaskSpec
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.storage import atomic_directory
+from assets.canonical_meshes import STAGE as CANONICAL_STAGE
+from assets.canonical_meshes import canonical_asset_key, png_markdown
+from assets.task_assets import CORRESPONDENCE_STAGE, SOURCE_STAGE
+from pipelines.partitions import mesh_partitions
+from pipelines.resources import StorageRoot
+
+TRAJECTORIES_STAGE = "trajectories"
+PARQUET_NAME = "trajectories.parquet"
+PICTURE_NAME = "outcomes.png"
+
+
+class TrajectoriesConfig(dg.Config):
+    """How many poses each mesh gets and the seed they (and the planner, and the simulator) are drawn from.
+
+    The same ``poses`` and ``seed`` give the same poses, plans and recorded states on the same mesh.
+    ``simulate = False`` plans only (the parquet then has no observed states and the yield is unchecked).
+    """
+
+    poses: int = 10
+    seed: int = 0
+    simulate: bool = True
+
+
+def trajectories_asset_key(task: TaskSpec) -> dg.AssetKey:
+    return dg.AssetKey([task.key_prefix, TRAJECTORIES_STAGE])
+
+
+def no_demo_message(task: TaskSpec, source_dir: Path) -> str:
+    """The one line a partition fails with when there is nothing to replay (what to run is in it)."""
+    return (f"{source_dir / 'demos'}: no successful source demonstration of {task.name} to replay; "
+            f"materialise source_demos/{task.name} with config episodes >= 1 "
+            f"(affordgen pipeline run --category --task {task.name} --source-episodes 3 --force)")
+
+
+def outcomes_png(summary) -> bytes:
+    """A top view of the partition's poses: where each attempt started, its yaw, and how it ended.
+
+    Cheap (matplotlib, no rendering of the scene) and tells at a glance whether failures cluster in one
+    part of the pose range (a far corner out of the arm's reach, a yaw the grasp cannot take).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    colours = {"success": "tab:green", "ik": "tab:orange", "planning": "tab:purple", "task": "tab:red",
+               "planned": "tab:blue"}
+    fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=80)
+    seen: set[str] = set()
+    for e in summary.episodes:
+        label = e.failure_reason or ("success" if e.success else "planned" if e.success is None else "task")
+        yaw = np.radians(e.pose.yaw_deg)
+        ax.quiver(e.pose.x, e.pose.y, np.cos(yaw), np.sin(yaw), color=colours.get(label, "k"), scale=18,
+                  width=0.012, label=None if label in seen else label)
+        seen.add(label)
+    ax.set_aspect("equal")
+    ax.margins(0.15)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{summary.task} {summary.mesh}: {summary.successes}/{summary.attempts}", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
+    from affordgen_ops.trajectories.generate import GENERATION_VERSION
+
+    @dg.asset(
+        key=trajectories_asset_key(task),
+        partitions_def=mesh_partitions(task.category),
+        group_name=task.key_prefix,
+        code_version=GENERATION_VERSION,
+        deps=[
+            dg.AssetDep(canonical_asset_key(task.category)),
+            dg.AssetDep(dg.AssetKey([task.key_prefix, CORRESPONDENCE_STAGE])),
+            dg.AssetDep(SOURCE_STAGE, partition_mapping=dg.SpecificPartitionsPartitionMapping([task.name])),
+        ],
+        description=f"{task.name} demonstrations on each {task.category} mesh: the source demonstration replayed "
+        f"through the mesh's transferred {task.affording_point}/{task.function_point} at random poses, planned "
+        f"transitions, every trajectory run in the simulator; successes and failures (with their reasons) in "
+        f"one parquet per mesh under <storage>/{TRAJECTORIES_STAGE}/{task.key_prefix}/<mesh>/.",
+    )
+    def trajectories(
+        context: dg.AssetExecutionContext, config: TrajectoriesConfig, storage: StorageRoot
+    ) -> dg.MaterializeResult:
+        from affordgen_ops.task_source import source_demo_paths
+        from affordgen_ops.trajectories.generate import GenerationConfig, check_generated, generate_for_mesh
+        from affordgen_ops.trajectories.source import usable_demo
+        from affordgen_ops.trajectories.targets import keypoints_from_correspondence
+
+        partition = context.partition_key
+        source_dir = storage.stage_dir(SOURCE_STAGE, task.name)
+        out_dir = storage.stage_dir(TRAJECTORIES_STAGE, task.key_prefix, partition)
+        try:
+            check_generated(task.name)
+            if config.poses < 1:
+                raise AffordGenError(f"{task.name}/{partition}: poses must be at least 1, not {config.poses}")
+            target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
+            keypoints = keypoints_from_correspondence(
+                storage.stage_dir(CORRESPONDENCE_STAGE, task.key_prefix, partition) / "correspondence.json",
+                task.name)
+            demos = [p for p in source_demo_paths(source_dir) if usable_demo(p)]
+            if not demos:
+                raise AffordGenError(no_demo_message(task, source_dir))
+
+            def progress(i: int, n: int, outcome) -> None:
+                state = "success" if outcome.success else (outcome.failure_reason or "planned")
+                context.log.info(f"{task.name}/{partition} pose {i + 1}/{n}: {state} {outcome.failure_detail}")
+
+            with atomic_directory(out_dir) as tmp:  # the parquet and its picture, or nothing
+                summary = generate_for_mesh(
+                    task.name, demos, target.mesh_path, keypoints, config.poses, config.seed, tmp / PARQUET_NAME,
+                    mesh_name=partition, config=GenerationConfig(simulate=config.simulate), progress=progress)
+                png = outcomes_png(summary)
+                (tmp / PICTURE_NAME).write_bytes(png)
+        except AffordGenError as exc:
+            line = " ".join(str(exc).split())
+            context.log.error(line)
+            raise dg.Failure(description=line, allow_retries=False) from None
+        failures = dict(summary.failures_by_reason)
+        metadata: dict[str, object] = {
+            "content_hash": target.summary["content_hash"],
+            "yield": round(summary.yield_, 4),
+            "attempts": summary.attempts,
+            "successes": summary.successes,
+            "failures_by_reason": dg.MetadataValue.json(failures),
+            **{f"failures_{reason}": count for reason, count in failures.items()},
+            "simulated": summary.simulated,
+            "poses": config.poses,
+            "seed": config.seed,
+            "seconds": round(summary.seconds, 2),
+            "timings_s": dg.MetadataValue.json({k: round(v, 3) for k, v in summary.timings_s.items()}),
+            "pose_coverage": dg.MetadataValue.json({k: round(v, 3) for k, v in summary.pose_coverage.items()}),
+            "source_demos": dg.MetadataValue.json([p.name for p in demos]),
+            "parquet": dg.MetadataValue.path(str(out_dir / PARQUET_NAME)),
+            "outcomes": png_markdown(png, f"{task.name}/{partition}"),
+        }
+        return dg.MaterializeResult(metadata=metadata)
+
+    return trajectories

@@ -1,0 +1,126 @@
+"""``<task>/trajectories`` on a real Dagster instance (SQLite under a temporary DAGSTER_HOME), real simulator.
+
+One test walks what a user does: run the pipeline (canonical meshes, the knife-cut source without a
+demonstration, keypoint correspondences), see generation refuse with one line saying how to record a
+source demonstration, record one with the expert (``trajectories.source.record_source_demo``, as
+``affordgen generate`` does; ``source_demos`` with ``episodes >= 1`` records the same plus point clouds,
+minutes more on software Vulkan), materialise one mesh's partition
+at one pose, and check its parquet and metadata; materialising it again with the same seed gives the
+same trajectories, and a partition whose correspondence is missing fails alone, naming the file.
+"""
+
+import json
+import os
+from pathlib import Path
+
+import dagster as dg
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from affordgen_ops.meshes.generators import generate
+from affordgen_ops.meshes.library import write_generated
+from affordgen_ops.trajectories.source import record_source_demo
+from affordgen_ops.trajectories.store import read_episodes, read_metadata
+from pipelines.commands import _failure_line, run_pipeline
+from pipelines.definitions import build_definitions
+
+KEY = dg.AssetKey(["knife_cut", "trajectories"])
+OP = "knife_cut__trajectories"
+TARGET = "knife_001"
+
+
+@pytest.fixture
+def project(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A library of two generated knives (knife_000 is the task's source, knife_001 the target), a storage
+    root and a DAGSTER_HOME, all temporary."""
+    library = tmp_path / "library"
+    for seed in range(2):
+        write_generated(generate("knife", seed), library / "knife" / f"knife_{seed:03d}.obj")
+    home = tmp_path / "dagster_home"
+    home.mkdir()
+    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    monkeypatch.setenv("DAGSTER_HOME", str(home))
+    monkeypatch.setenv("AFFORDGEN_MESH_LIBRARY", str(library))
+    monkeypatch.setenv("AFFORDGEN_STORAGE_ROOT", str(tmp_path / "storage"))
+    monkeypatch.setenv("AFFORDGEN_DEPLOYMENT", "ci")
+    monkeypatch.setattr("pipelines.definitions.defs", build_definitions())
+    return tmp_path
+
+
+def _generate(defs: dg.Definitions, instance: dg.DagsterInstance, partition: str, poses: int = 1,
+              seed: int = 0) -> dg.ExecuteInProcessResult:
+    return defs.resolve_job_def("knife_trajectories_job").execute_in_process(
+        partition_key=partition, instance=instance, raise_on_error=False,
+        run_config={"ops": {OP: {"config": {"poses": poses, "seed": seed}}}},
+    )
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_trajectories_asset_materialises_one_mesh(project: Path) -> None:
+    source = run_pipeline([], tasks=["knife-cut"], progress=False)  # the default: no source demonstration
+    assert source.succeeded == ["source_demos/knife-cut"], source
+    defs = build_definitions()
+    instance = dg.DagsterInstance.get()
+    instance.add_dynamic_partitions("meshes_knife", [TARGET])
+    meshes = defs.resolve_job_def("knife_meshes_job").execute_in_process(  # canonical mesh, correspondence
+        partition_key=TARGET, instance=instance, raise_on_error=False)
+    assert meshes.success, _failure_line(meshes)
+    storage = Path(os.environ["AFFORDGEN_STORAGE_ROOT"])
+    out_dir = storage / "trajectories" / "knife_cut" / TARGET
+
+    refused = _generate(defs, instance, TARGET)
+    assert not refused.success
+    line = _failure_line(refused)
+    assert "\n" not in line and "no successful source demonstration of knife-cut" in line
+    assert "--source-episodes" in line and not out_dir.exists()
+
+    # one expert demonstration, without the point clouds that source_demos(episodes>=1) also renders
+    # (minutes on software Vulkan; generation does not read them)
+    record_source_demo("knife-cut", storage / "source_demos" / "knife-cut", seed=0, episodes=1)
+
+    result = _generate(defs, instance, TARGET)
+    assert result.success, _failure_line(result)
+    parquet = out_dir / "trajectories.parquet"
+    assert {p.name for p in out_dir.iterdir()} == {"trajectories.parquet", "outcomes.png"}
+    table = pq.read_table(parquet).to_pandas()
+    episodes = read_episodes(parquet)
+    assert [e["episode"] for e in episodes] == [0]
+    assert set(table.mesh) == {TARGET} and set(table.task) == {"knife-cut"} and set(table.seed) == {0}
+    for episode, rows in table.groupby("episode"):
+        assert list(rows.step) == list(range(len(rows)))
+        assert rows.success.iloc[0] == episodes[episode]["success"]
+        assert rows.qpos.notna().all()  # the simulator's observed states are recorded
+    assert read_metadata(parquet)["seed"] == 0
+
+    record = instance.fetch_materializations(
+        dg.AssetRecordsFilter(asset_key=KEY, asset_partitions=[TARGET]), limit=1).records[0]
+    meta = record.asset_materialization.metadata
+    successes = sum(bool(e["success"]) for e in episodes)
+    assert meta["attempts"].value == 1 and meta["successes"].value == successes
+    assert meta["yield"].value == pytest.approx(successes / 1)
+    failures = meta["failures_by_reason"].value
+    assert set(failures) == {"ik", "planning", "task"} and successes + sum(failures.values()) == 1
+    assert meta["seconds"].value > 0 and "simulation_s" in meta["timings_s"].value
+    assert meta["outcomes"].value.startswith("![knife-cut/knife_001](data:image/png;base64,")
+    assert meta["content_hash"].value
+    assert successes >= 1, json.dumps(episodes)
+
+    # the same seed gives the same trajectories: the plans and what the physics did
+    first = table
+    again = _generate(defs, instance, TARGET)
+    assert again.success, _failure_line(again)
+    second = pq.read_table(parquet).to_pandas()
+    assert len(second) == len(first)
+    for column in ("planned_qpos", "action", "qpos", "object_pose"):
+        assert np.allclose(np.stack(first[column]), np.stack(second[column]), atol=1e-6), column
+
+    # a partition without its inputs fails alone, in one line naming the missing file
+    instance.add_dynamic_partitions("meshes_knife", ["knife_999"])
+    missing = _generate(defs, instance, "knife_999")
+    assert not missing.success
+    line = _failure_line(missing)
+    assert "\n" not in line and "knife_999" in line
+    assert not (storage / "trajectories" / "knife_cut" / "knife_999").exists()
+    assert parquet.exists()
