@@ -55,7 +55,7 @@ def no_demo_message(task: TaskSpec, source_dir: Path) -> str:
     """The one line a partition fails with when there is nothing to replay (what to run is in it)."""
     return (f"{source_dir / 'demos'}: no successful source demonstration of {task.name} to replay; "
             f"materialise source_demos/{task.name} with config episodes >= 1 "
-            f"(affordgen pipeline run --category --task {task.name} --source-episodes 3 --force)")
+            f"(affordgen pipeline run --category {task.category} --task {task.name} --source-episodes 3 --force)")
 
 
 def outcomes_png(summary) -> bytes:
