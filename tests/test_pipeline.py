@@ -17,26 +17,15 @@ from affordgen_ops.conventions import mesh_partition_key
 from affordgen_ops.meshes.generators import generate
 from affordgen_ops.meshes.library import write_generated
 from pipelines.commands import run_pipeline
-from pipelines.definitions import build_definitions
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MUG_KEY = ("mug", "canonical_meshes")
 
 
 @pytest.fixture
-def project(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+def project(make_project) -> Path:
     """A library of three generated mugs, a storage root and a DAGSTER_HOME, all temporary."""
-    library = tmp_path / "library"
-    for seed in range(3):
-        write_generated(generate("mug", seed), library / "mug" / f"mug_{seed:03d}.obj")
-    home = tmp_path / "dagster_home"
-    home.mkdir()
-    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
-    monkeypatch.setenv("DAGSTER_HOME", str(home))
-    monkeypatch.setenv("AFFORDGEN_MESH_LIBRARY", str(library))
-    monkeypatch.setenv("AFFORDGEN_STORAGE_ROOT", str(tmp_path / "storage"))
-    monkeypatch.setattr("pipelines.definitions.defs", build_definitions())
-    return tmp_path
+    return make_project("mug", 3)
 
 
 CORRESPONDENCE_KEY = ("mug_hang", "keypoint_correspondences")

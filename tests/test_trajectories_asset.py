@@ -18,8 +18,6 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from affordgen_ops.meshes.generators import generate
-from affordgen_ops.meshes.library import write_generated
 from affordgen_ops.trajectories.source import record_source_demo
 from affordgen_ops.trajectories.store import read_episodes, read_metadata
 from pipelines.commands import _failure_line, run_pipeline
@@ -31,21 +29,10 @@ TARGET = "knife_001"
 
 
 @pytest.fixture
-def project(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+def project(make_project) -> Path:
     """A library of two generated knives (knife_000 is the task's source, knife_001 the target), a storage
     root and a DAGSTER_HOME, all temporary."""
-    library = tmp_path / "library"
-    for seed in range(2):
-        write_generated(generate("knife", seed), library / "knife" / f"knife_{seed:03d}.obj")
-    home = tmp_path / "dagster_home"
-    home.mkdir()
-    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
-    monkeypatch.setenv("DAGSTER_HOME", str(home))
-    monkeypatch.setenv("AFFORDGEN_MESH_LIBRARY", str(library))
-    monkeypatch.setenv("AFFORDGEN_STORAGE_ROOT", str(tmp_path / "storage"))
-    monkeypatch.setenv("AFFORDGEN_DEPLOYMENT", "ci")
-    monkeypatch.setattr("pipelines.definitions.defs", build_definitions())
-    return tmp_path
+    return make_project("knife", 2, deployment="ci")
 
 
 def _generate(defs: dg.Definitions, instance: dg.DagsterInstance, partition: str, poses: int = 1,

@@ -324,10 +324,8 @@ class ArmPlanner:
             use_point_cloud=use_env and len(self.obstacles) > 0,
             use_attach=False,
         )
-        if result["status"] != "Success":
-            return None
-        path = np.asarray(result["position"], dtype=float)
-        if use_env and self.attached and any(self.attached_collides(q) for q in path[::2]):
+        path = self._planned_path(result, use_env)
+        if path is None:
             return None
         reached = self.fk(path[-1])
         if np.linalg.norm(reached[:3, 3] - target[:3, 3]) > 0.005:
@@ -444,6 +442,11 @@ class ArmPlanner:
             use_point_cloud=use_env and len(self.obstacles) > 0,
             use_attach=False,
         )
+        return self._planned_path(result, use_env)
+
+    def _planned_path(self, result: dict, use_env: bool) -> np.ndarray | None:
+        """An mplib plan's joint path, or None when it failed or sweeps the carried object into the scene
+        (mplib's own attach check is off: it misses the object's hulls against the arm's links)."""
         if result["status"] != "Success":
             return None
         path = np.asarray(result["position"], dtype=float)
