@@ -76,10 +76,11 @@ def outcomes_png(summary) -> bytes:
     seen: set[str] = set()
     for e in summary.episodes:
         label = e.failure_reason or ("success" if e.success else "planned" if e.success is None else "task")
-        yaw = np.radians(e.pose.yaw_deg)
-        ax.quiver(e.pose.x, e.pose.y, np.cos(yaw), np.sin(yaw), color=colours.get(label, "k"), scale=18,
-                  width=0.012, label=None if label in seen else label)
-        seen.add(label)
+        for pose in e.object_poses or [e.pose]:  # a task of several objects: an arrow per object
+            yaw = np.radians(pose.yaw_deg)
+            ax.quiver(pose.x, pose.y, np.cos(yaw), np.sin(yaw), color=colours.get(label, "k"), scale=18,
+                      width=0.012, label=None if label in seen else label)
+            seen.add(label)
     ax.set_aspect("equal")
     ax.margins(0.15)
     ax.set_xlabel("x (m)")

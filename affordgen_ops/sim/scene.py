@@ -336,6 +336,11 @@ class AffordGenEnv(BaseEnv):
         """Initial poses within the task's regions (a task with two objects keeps them apart)."""
         return [region.sample(rng) for region in self._object_regions()]
 
+    def poses_apart(self, poses: list[TablePose]) -> bool:
+        """Whether objects at ``poses`` start clear of each other (always, for one object); generation draws
+        its own poses and keeps only those a task would sample."""
+        return True
+
     @staticmethod
     def _as_pose(pose: Any) -> TablePose | np.ndarray:
         if isinstance(pose, TablePose):

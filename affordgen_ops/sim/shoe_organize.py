@@ -38,8 +38,8 @@ class ShoeOrganizeEnv(AffordGenEnv):
     def _object_regions(self) -> list[Region]:
         return [Region(c, self.task_spec.pose_range, self.YAW_OFFSET_DEG) for c in self.REGION_CENTERS]
 
-    def _footprint(self, pose: TablePose) -> Polygon:
-        lo, hi = self.object_asset.load_mesh().bounds
+    def _footprint(self, pose: TablePose, bounds: np.ndarray | None = None) -> Polygon:
+        lo, hi = self.object_asset.load_mesh().bounds if bounds is None else bounds
         corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
         m = pose.matrix()
         return Polygon(corners @ m[:2, :2].T + m[:2, 3]).buffer(START_GAP_M / 2)
@@ -54,6 +54,12 @@ class ShoeOrganizeEnv(AffordGenEnv):
             if not shape.intersects(self._footprint(second)):
                 return [first, second]
         return [first, second]
+
+    def poses_apart(self, poses: list[TablePose]) -> bool:
+        """Whether the shoes' footprints (grown by ``START_GAP_M``) are apart, as ``sample_poses`` keeps them."""
+        bounds = self.object_asset.load_mesh().bounds
+        shapes = [self._footprint(p, bounds) for p in poses]
+        return not any(a.intersects(b) for k, a in enumerate(shapes) for b in shapes[k + 1:])
 
     def shelf_matrix(self) -> np.ndarray:
         m = self.goal_matrix().copy()

@@ -8,6 +8,11 @@ runs each in the simulator (``simcheck.execute``) and writes every step of every
 success or failure, to one parquet (``store``). A ``GenerationSession`` holds the task's environment
 and planner so that many meshes reuse one (the environment takes seconds to build).
 
+A task with several objects (shoe organizing: two shoes) replays each object's grasp-and-skill segment of
+the source demonstration in turn (``source.prepare_sources``), every object at its own drawn pose
+(``poses.sample_object_poses``), the others obstacles (``simcheck.run_objects_episode``,
+``plan.EpisodePlanner.plan_objects``); the parquet gains the per-object columns of ``store.schema_for``.
+
 Failures are kept apart, never dropped: ``ik`` (a waypoint without an inverse-kinematics solution),
 ``planning`` (no collision-free transition) or ``task`` (ran, but the task's success check failed).
 The same seed gives the same poses, the same plans and -- the physics being deterministic on the CPU --
@@ -39,17 +44,15 @@ from affordgen_ops.trajectories.plan import (
     grasp_slide_axis,
     grasp_turn,
 )
-from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_poses
-from affordgen_ops.trajectories.source import SourceTrajectory, goal_reference, load_source
+from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_object_poses, sample_poses
+from affordgen_ops.trajectories.source import SourceTrajectory, goal_reference, load_source, load_sources
 
 #: Bumped when what a generated parquet holds changes meaning (the asset's code version).
 GENERATION_VERSION = "1"
 
 #: Tasks that generation refuses, and why: better one clear line than trajectories that replay half a task.
-NOT_GENERATED = {
-    "shoe-organize": "two objects, each with its own grasp and skill; generation replays single-object "
-                     "demonstrations only (source.prepare_source takes the first grasp-and-skill segment)",
-}
+#: (None today: shoe organizing, the one task of two objects, is generated object by object.)
+NOT_GENERATED: dict[str, str] = {}
 
 
 def check_generated(task: str) -> None:
@@ -88,10 +91,16 @@ class EpisodeOutcome:
     grasp_turn_deg: float = 0.0  #: how far the grasp was turned to the new handle (``plan.grasp_turn``)
     metrics: dict[str, float] = field(default_factory=dict)  #: the task's success measurements
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: several objects only: every object's initial pose (``pose`` is the first's); empty for one object
+    object_poses: list[TablePose] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
         out["pose"] = {"x": self.pose.x, "y": self.pose.y, "yaw_deg": self.pose.yaw_deg}
+        if self.object_poses:
+            out["object_poses"] = [{"x": p.x, "y": p.y, "yaw_deg": p.yaw_deg} for p in self.object_poses]
+        else:
+            del out["object_poses"]
         return out
 
 
@@ -180,7 +189,10 @@ class GenerationSession:
         self.env = None
         self.arm = None
         self.fk = None
-        self.sources: list[SourceTrajectory] = []
+        self.sources: list[SourceTrajectory] = []  #: each demonstration's first (for one object: only) segment
+        #: per demonstration, one segment per object in the order it handled them (``source.prepare_sources``)
+        self.object_sources: list[list[SourceTrajectory]] = []
+        self.num_objects = 1
         self.asset = None
         self.setup_s = 0.0
 
@@ -195,7 +207,14 @@ class GenerationSession:
             self.env.reset(seed=0)
             self.arm = GenerationArmPlanner(self.env, self.planning)
             self.fk = fast_fk(self.arm)
-            self.sources = [load_source(p, self.spec, self.fk) for p in self.demo_paths]
+            self.num_objects = len(self.env.unwrapped.objects)
+            if self.num_objects == 1:
+                self.sources = [load_source(p, self.spec, self.fk) for p in self.demo_paths]
+                self.object_sources = [[src] for src in self.sources]
+            else:
+                self.object_sources = [load_sources(p, self.spec, self.fk, self.num_objects)
+                                       for p in self.demo_paths]
+                self.sources = [parts[0] for parts in self.object_sources]
         elif asset.identity != self.asset.identity:
             self.env.reset(seed=0, options={"object_asset": asset})
         self.asset = asset
@@ -293,11 +312,12 @@ def generate_for_mesh(
     mesh = mesh_name or asset.name
     try:
         session.use(asset)
-        summary, rows = _generate(session, spec, asset, planned, mesh, config, progress)
+        generate = _generate if session.num_objects == 1 else _generate_objects
+        summary, rows = generate(session, spec, asset, planned, mesh, config, progress)
         summary.timings_s["setup_s"] = session.setup_s
         if out_parquet is not None:
             t0 = time.perf_counter()
-            _write(summary, rows, out_parquet, config, asset, planned)
+            _write(summary, rows, out_parquet, config, asset, planned, session.num_objects)
             summary.timings_s["write_s"] = time.perf_counter() - t0
             summary.out_parquet = Path(out_parquet)
     finally:
@@ -391,8 +411,128 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[s
     return summary, rows
 
 
+def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray],
+                      mesh: str, config: GenerationConfig, progress) -> tuple[GenerationSummary, list]:
+    """``_generate`` for a task of several objects: per episode every object's pose, and each object's
+    segment of the source replayed in turn (``run_objects_episode`` / ``plan_objects``).
+
+    Each object of an episode is an ``Episode`` of its own -- its source segment, its drawn pose ``T'``,
+    the goal's place for it (``goal_reference(task, i)``), the grasp's turn and slide axis of its segment --
+    so the single-object replay, IK, transitions and closed-loop grip apply to it unchanged.
+    """
+    from affordgen_ops.trajectories.simcheck import drive_lag_s, run_objects_episode
+    from affordgen_ops.trajectories.store import EpisodeRows
+
+    u = session.env.unwrapped
+    planner = session.episode_planner(config.plan)
+    regions = u._object_regions()
+    episodes_poses = sample_object_poses(regions, config.poses, config.seed, mesh, u.poses_apart)
+    goal_world = u.goal_matrix()
+    goals = [goal_world @ goal_reference(spec.name, i) for i in range(session.num_objects)]
+    lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
+    aff = planned[spec.affording_point]
+    fun = planned[spec.function_point]
+    totals = dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+    outcomes: list[EpisodeOutcome] = []
+    rows: list[EpisodeRows] = []
+    target_mesh = asset.load_mesh() if (config.plan.adapt_grasp or config.plan.slide_grasp) else None
+    adjusts: dict[tuple[int, int], np.ndarray] = {}
+    slides: dict[tuple[int, int], np.ndarray] = {}
+    for e, poses in enumerate(episodes_poses):
+        ep_seed = episode_seed(config.seed, mesh, e)
+        k = e % len(session.object_sources)
+        parts = session.object_sources[k]
+        episodes = []
+        for n, src in enumerate(parts):
+            key = (k, n)
+            if key not in adjusts:
+                source_mesh = src.load_mesh() if config.plan.adapt_grasp else None
+                adjusts[key] = np.eye(4) if source_mesh is None else grasp_turn(
+                    source_mesh, src.affording_point, target_mesh, aff, src.approach())
+                slides[key] = grasp_slide_axis(target_mesh, aff, src.approach()) if config.plan.slide_grasp \
+                    else np.zeros(3)
+            i = src.object_index
+            episodes.append(Episode(src, aff, fun, poses[i].matrix(0.0), goals[i], adjusts[key], slides[key]))
+        outcome = EpisodeOutcome(e, ep_seed, poses[0], parts[0].path.name, None, "", "", object_poses=list(poses))
+        outcome.grasp_turn_deg = _turn_deg(adjusts[(k, 0)])
+        if config.simulate:
+            run = run_objects_episode(session.env, planner, episodes, poses, ep_seed, lead)
+            totals["simulation_s"] += run.simulation_s
+            totals["planning_s"] += run.planning_s
+            outcome.timings_s = {"planning_s": run.planning_s, **run.planner_timings, "simulation_s": run.simulation_s}
+            outcome.success = run.success
+            outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
+            outcome.metrics = run.metrics
+            segments, actions, observed = run.segments, run.actions, run.observed
+        else:
+            t0 = time.perf_counter()
+            try:
+                segments = planner.plan_objects(episodes, ep_seed).segments
+            except PlanError as failure:
+                outcome.success, outcome.failure_reason, outcome.failure_detail = False, failure.reason, failure.detail
+                segments = []
+            outcome.timings_s = {"planning_s": time.perf_counter() - t0, **planner.timings}
+            totals["planning_s"] += outcome.timings_s["planning_s"]
+            actions = EpisodePlan(segments, poses[0].matrix(0.0), planner.dt).actions(lead) if segments else None
+            observed = None
+        for key in ("ik_s", "transition_s"):
+            totals[key] += outcome.timings_s.get(key, 0.0)
+        outcome.methods = {s.name: s.method for s in segments if s.name.startswith("transition")}
+        outcome.slowdown = {s.name: round(s.slowdown, 3) for s in segments if s.method == "replay"}
+        outcome.skill_turn_deg = next((s.turn_deg for s in segments if s.name.startswith("skill")), None)
+        if segments:
+            executed = EpisodePlan(segments, poses[0].matrix(0.0), planner.dt)
+            t0 = time.perf_counter()
+            qpos = executed.qpos()
+            planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
+            totals["fk_s"] += time.perf_counter() - t0
+            outcome.steps = len(qpos)
+            index = np.concatenate([np.full(len(s.qpos), i, np.int8)
+                                    for s, i in zip(segments, _segment_objects(segments), strict=True)])
+            rows.append(EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
+                                    executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
+                                    outcome.success, outcome.failure_reason, outcome.failure_detail, index,
+                                    [(p.x, p.y, p.yaw_deg) for p in poses[1:]]))
+        outcomes.append(outcome)
+        if progress:
+            progress(e, len(episodes_poses), outcome)
+    failures = dict.fromkeys(FAILURE_REASONS, 0)
+    for o in outcomes:
+        if o.failure_reason:
+            failures[o.failure_reason] += 1
+    successes = sum(1 for o in outcomes if (o.success if config.simulate else not o.failure_reason))
+    coverage = pose_coverage(regions[0], [p[0] for p in episodes_poses])
+    for j in range(1, len(regions)):
+        coverage.update({f"object_{j}_{a}": v for a, v in
+                         pose_coverage(regions[j], [p[j] for p in episodes_poses]).items()})
+    summary = GenerationSummary(spec.name, mesh, config.seed, len(outcomes), successes, failures, 0.0, totals,
+                                config.simulate, outcomes, pose_coverage=coverage)
+    return summary, rows
+
+
+def _segment_objects(segments: list) -> list[int]:
+    """The object each segment of a several-object trajectory handles: ``grasp_{i}`` / ``skill_{i}`` name it;
+    a transition leads to the next replayed segment's object (the last one's, where the run ended after it)."""
+    out: list[int | None] = [None if s.name.startswith("transition") else int(s.name.rsplit("_", 1)[1])
+                             for s in segments]
+    following = next((i for i in reversed(out) if i is not None), 0)
+    for n in range(len(out) - 1, -1, -1):
+        if out[n] is None:
+            out[n] = following
+        following = out[n]
+    return [int(i) for i in out]
+
+
+def _turn_deg(adjust: np.ndarray) -> float:
+    """The angle (degrees) of a grasp's turn (``grasp_turn``): about z when its axis is vertical, else its
+    rotation angle."""
+    if np.allclose(adjust[2, :3], [0, 0, 1]):
+        return round(float(np.degrees(np.arctan2(adjust[1, 0], adjust[0, 0]))), 1)
+    return round(float(np.degrees(np.arccos(np.clip((np.trace(adjust[:3, :3]) - 1) / 2, -1, 1)))), 1)
+
+
 def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: GenerationConfig, asset,
-           planned: dict[str, np.ndarray]) -> None:
+           planned: dict[str, np.ndarray], num_objects: int = 1) -> None:
     from affordgen_ops.trajectories.store import write_trajectories
 
     metadata = {
@@ -404,4 +544,4 @@ def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: Ge
         "plan_config": asdict(config.plan), "simulated": config.simulate,
         "summary": summary.to_json(), "episodes": [e.to_json() for e in summary.episodes],
     }
-    write_trajectories(Path(out_parquet), summary.task, summary.mesh, config.seed, rows, metadata)
+    write_trajectories(Path(out_parquet), summary.task, summary.mesh, config.seed, rows, metadata, num_objects)

@@ -255,6 +255,14 @@ class EpisodePlanner:
     def retime(self, qpos: np.ndarray, gripper: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         return retime(qpos, gripper, self.dt, self.vel_limit, self.acc_limit, self.config.max_slowdown)
 
+    def _static(self, ep: Episode) -> np.ndarray:
+        """The obstacles of ``ep``'s carry and skill: table, goal and the other objects where they are."""
+        return self.static_points if ep.obstacles is None else np.vstack([self.static_points, ep.obstacles])
+
+    def object_points(self, pose: np.ndarray) -> np.ndarray:
+        """The object's surface points (``object_points_local``) at the world pose ``pose``."""
+        return self.object_points_local @ pose[:3, :3].T + pose[:3, 3]
+
     def _settled(self, path: np.ndarray) -> np.ndarray:
         """``path`` and a few steps holding its end, so that the arm is at rest where the next stage starts."""
         return np.vstack([path, np.repeat(path[-1:], self.config.transition_settle_steps, axis=0)])
@@ -496,21 +504,24 @@ class EpisodePlanner:
         order = [candidates[i] for i in np.argsort(cost, kind="stable")]
         return order[: self.config.max_turns]
 
-    def reach(self, ep: Episode) -> tuple[list[PlannedSegment], np.ndarray]:
-        """Transition 0 (the object an obstacle) and the replayed grasp segment; and the last qpos."""
+    def reach(self, ep: Episode, start_q: np.ndarray | None = None) -> tuple[list[PlannedSegment], np.ndarray]:
+        """Transition 0 (the object an obstacle) and the replayed grasp segment; and the last qpos.
+        ``start_q``: where the arm starts (None: the rest configuration; a later object: where the previous
+        one's skill left it)."""
         p = self.planner
-        object_points = self.object_points_local @ ep.object_pose[:3, :3].T + ep.object_pose[:3, 3]
+        object_points = self.object_points(ep.object_pose)
         p.detach()
         p.set_speed(1.0)
-        p.set_obstacles(np.vstack([self.static_points, object_points]))
-        path, method, arms, q0 = self.transition_into("grasp", self.rest_qpos, self.grasp_targets(ep),
-                                                      carrying=False)
+        p.set_obstacles(np.vstack([self._static(ep), object_points]))
+        start = self.rest_qpos if start_q is None else np.asarray(start_q, dtype=float)
+        path, method, arms, q0 = self.transition_into("grasp", start, self.grasp_targets(ep), carrying=False)
         path = self._settled(path)
         first = PlannedSegment("transition_0", path, np.full(len(path), ep.source.grasp_gripper[0]), method)
         arms, grip, factor = self.retime(arms, ep.source.grasp_gripper)
         return [first, PlannedSegment("grasp", arms, grip, "replay", factor)], self.full_qpos(arms[-1], q0)
 
-    def reach_sliding(self, ep: Episode) -> tuple[list[PlannedSegment], np.ndarray, Episode]:
+    def reach_sliding(self, ep: Episode,
+                      start_q: np.ndarray | None = None) -> tuple[list[PlannedSegment], np.ndarray, Episode]:
         """``reach``, and where the replayed grasp cannot be reached (no IK, or the hand in the table or
         the goal), the same grasp slid along what it holds (``ep.slide_axis``: a handle's bar), nearest
         first, up to ``config.max_grasp_slide_m`` either way. Returns the segments, the last qpos and the
@@ -522,7 +533,7 @@ class EpisodePlanner:
         orientation nor, through the measured end-effector-to-function-point transform, the skill.
         """
         try:
-            segments, q = self.reach(ep)
+            segments, q = self.reach(ep, start_q)
             return segments, q, ep
         except PlanError as first:
             if not np.any(ep.slide_axis) or first.reason != IK:
@@ -533,7 +544,7 @@ class EpisodePlanner:
             for sign in (1.0, -1.0):
                 slid = replace(ep, grasp_shift=ep.grasp_shift + sign * k * step * np.asarray(ep.slide_axis))
                 try:
-                    segments, q = self.reach(slid)
+                    segments, q = self.reach(slid, start_q)
                     return segments, q, slid
                 except PlanError:
                     continue
@@ -544,7 +555,7 @@ class EpisodePlanner:
         """Transition 1 -- lift, then to the skill's first configuration, the object's hulls attached -- and
         the skill's joint path; returns (transition, skill joint path, qpos at the skill's start, turn)."""
         p = self.planner
-        p.set_obstacles(self.static_points)
+        p.set_obstacles(self._static(ep))
         with self._carrying(tcp_to_object):
             lifted = self.fk(q)
             lifted[2, 3] += self.config.lift_m
@@ -581,7 +592,7 @@ class EpisodePlanner:
         there), and the re-planned skill's joint path."""
         p = self.planner
         targets = self.skill_targets(ep, turn, ee_in_object)
-        p.set_obstacles(self.static_points)
+        p.set_obstacles(self._static(ep))
         with self._carrying(tcp_to_object):
             release = ep.source.release_index
             if np.linalg.norm(self.fk(q)[:3, 3] - targets[0][:3, 3]) < 5e-4:
@@ -610,12 +621,79 @@ class EpisodePlanner:
         segments += [carry, self.skill(ep, arms, turn)]
         return EpisodePlan(segments, ep.object_pose, self.dt, dict(self.timings))
 
+    def retreat(self, q: np.ndarray) -> np.ndarray:
+        """Straight up by ``config.lift_m`` from where a released object was let go (the expert's back-off):
+        not collision-checked, as the open fingers still straddle what they released; (N, 7), or an empty
+        path where the screw cannot be solved (the next transition then starts in place)."""
+        up = self.fk(q)
+        up[2, 3] += self.config.lift_m
+        self.planner.detach()
+        self.planner.set_speed(1.0)
+        path = self.planner.screw(up, q, use_env=False)
+        return np.zeros((0, 7)) if path is None else np.asarray(path, dtype=float)
+
+    def plan_objects(self, episodes: list[Episode], seed: int) -> EpisodePlan:
+        """A trajectory of several objects, open loop: each object's transition, grasp, transition and skill
+        in turn (named by ``object_segment_name``), the other objects obstacles where they start or, once
+        placed, where the plan leaves them; the first object's symmetric turn of the goal is kept for the
+        rest (a shoe rack's half turn, taken for one shoe only, would point the shoes apart)."""
+        self.reseed(seed)
+        poses = [ep.object_pose for ep in episodes]
+        segments: list[PlannedSegment] = []
+        start: np.ndarray | None = None
+        symmetry = self.goal_symmetry
+        try:
+            for k, ep in enumerate(episodes):
+                others = [self.object_points(poses[j]) for j in range(len(episodes)) if j != k]
+                ep = replace(ep, obstacles=np.vstack(others) if others else None)
+                back = np.zeros((0, 7))
+                if start is not None:
+                    back = self.retreat(start)
+                    start = self.full_qpos(back[-1], start) if len(back) else start
+                part, q, ep = self.reach_sliding(ep, start)
+                part[0] = prepend(part[0], back)
+                tcp_to_object = invert(self.fk(q)) @ ep.object_pose
+                carry, arms, q_skill, turn = self.carry(ep, q, tcp_to_object)
+                self.goal_symmetry = (turn,)
+                skill = self.skill(ep, arms, turn)
+                release = ep.source.release_index or len(arms)
+                placed = self.full_qpos(arms[min(release, len(arms)) - 1], q_skill)
+                poses[k] = self.fk(placed) @ tcp_to_object
+                segments += [rename(s, object_segment_name(s.name, k, ep.source.object_index))
+                             for s in [*part, carry, skill]]
+                start = self.full_qpos(skill.qpos[-1], self.rest_qpos)
+        finally:
+            self.goal_symmetry = symmetry
+        return EpisodePlan(segments, episodes[0].object_pose, self.dt, dict(self.timings))
+
     def reseed(self, seed: int) -> None:
         """Start an episode: the random IK restarts and the seeded RRT draw from generators seeded by
         ``seed`` (the same seed gives the same paths); IK and transition time are counted afresh."""
         self.rng = np.random.RandomState(seed % (2**31))
         self.planner.rng = np.random.RandomState((seed + 1) % (2**31))
         self.timings = {"ik_s": 0.0, "transition_s": 0.0}
+
+
+def object_segment_name(name: str, k: int, object_index: int) -> str:
+    """A segment's name in a trajectory of several objects, where the ``k``-th object handled is object
+    ``object_index``: its transitions are numbered on through the whole trajectory (``transition_{2k}``
+    before its grasp, ``transition_{2k+1}`` before its skill), its replayed segments carry the object's
+    index (``grasp_{i}``, ``skill_{i}``)."""
+    if name.startswith("transition_"):
+        return f"transition_{2 * k + int(name.rsplit('_', 1)[1])}"
+    return f"{name}_{object_index}"
+
+
+def rename(segment: PlannedSegment, name: str) -> PlannedSegment:
+    return replace(segment, name=name)
+
+
+def prepend(segment: PlannedSegment, path: np.ndarray) -> PlannedSegment:
+    """``segment`` with the joint path ``path`` (held at its gripper command) before it."""
+    if not len(path):
+        return segment
+    return replace(segment, qpos=np.vstack([path, segment.qpos]),
+                   gripper=np.concatenate([np.full(len(path), segment.gripper[0]), segment.gripper]))
 
 
 @dataclass(frozen=True)
@@ -632,6 +710,9 @@ class Episode:
     #: zeros: it may not
     slide_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
     grasp_shift: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: the slide taken, object frame, m
+    #: world points of the task's other objects where they are now (several objects: the shoe not in hand),
+    #: obstacles for every stage of this object; None: none
+    obstacles: np.ndarray | None = None
 
 
 def local_axis(mesh: trimesh.Trimesh, point: np.ndarray, normal: np.ndarray, radius: float,

@@ -52,6 +52,17 @@ class Execution:
 #: Observed per-step fields and their widths.
 OBSERVED = {"qpos": 9, "ee_pose": 7, "gripper_width": 1, "object_pose": 7, "goal_pose": 7,
             "grasped": 1, "contact_goal": 1, "contact_table": 1}
+#: Per-step fields of each further object ``j`` of a task with several objects, ``object_{j}_`` before each
+#: (object 0's are ``OBSERVED``'s unprefixed ``object_pose``, ``grasped``, ``contact_goal``, ``contact_table``).
+OBSERVED_PER_OBJECT = {"pose": 7, "grasped": 1, "contact_goal": 1, "contact_table": 1}
+
+
+def observed_fields(num_objects: int) -> dict[str, int]:
+    """``OBSERVED``, and for a task with several objects each further object's ``object_{j}_*`` fields."""
+    out = dict(OBSERVED)
+    for j in range(1, num_objects):
+        out.update({f"object_{j}_{k}": w for k, w in OBSERVED_PER_OBJECT.items()})
+    return out
 
 
 #: Contact force (N) each finger must press on the object with for the step to count as ``grasped``
@@ -69,11 +80,12 @@ class Recorder:
     def __init__(self, env, capacity: int) -> None:
         u = env.unwrapped
         self.u = u
-        self.rows = {k: np.zeros((capacity, w), dtype=np.float64) for k, w in OBSERVED.items()}
+        self.rows = {k: np.zeros((capacity, w), dtype=np.float64) for k, w in observed_fields(len(u.objects)).items()}
         self.n = 0
         self.articulation = u.agent.robot._objs[0]
         self.tcp = u.agent.tcp._objs[0]
         self.object = u.objects[0]._objs[0]
+        self.objects = [obj._objs[0] for obj in u.objects]
         self.goal = u.goal._objs[0]
         self.fingers = (u.agent.finger1_link, u.agent.finger2_link)
 
@@ -95,6 +107,13 @@ class Recorder:
         r["grasped"][t] = all(self._force(f, obj) >= GRASP_FORCE_N for f in self.fingers)
         r["contact_goal"][t] = self._force(obj, u.goal) > 1e-3
         r["contact_table"][t] = self._force(obj, u.table_scene.table) > 1e-3
+        for j in range(1, len(self.objects)):
+            pose, other = self.objects[j].pose, u.objects[j]
+            r[f"object_{j}_pose"][t, :3] = pose.p
+            r[f"object_{j}_pose"][t, 3:] = pose.q
+            r[f"object_{j}_grasped"][t] = all(self._force(f, other) >= GRASP_FORCE_N for f in self.fingers)
+            r[f"object_{j}_contact_goal"][t] = self._force(other, u.goal) > 1e-3
+            r[f"object_{j}_contact_table"][t] = self._force(other, u.table_scene.table) > 1e-3
         self.n += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -148,12 +167,12 @@ class _Run:
             advance(self.env, action)
         self.seconds += time.perf_counter() - start
 
-    def holding(self) -> bool:
-        return bool(self.u.is_grasping())
+    def holding(self, i: int = 0) -> bool:
+        return bool(self.u.is_grasping(i))
 
-    def grip(self) -> np.ndarray:
-        """The object's pose in the TCP's frame, as the simulator has it now."""
-        tcp, obj = self.recorder.tcp.pose, self.recorder.object.pose
+    def grip(self, i: int = 0) -> np.ndarray:
+        """Object ``i``'s pose in the TCP's frame, as the simulator has it now."""
+        tcp, obj = self.recorder.tcp.pose, self.recorder.objects[i].pose
         return invert(pose_matrix(tcp.p, tcp.q)) @ pose_matrix(obj.p, obj.q)
 
     def result(self, success: bool, reason: str, detail: str, verdict=None, planning_s: float = 0.0,
@@ -218,5 +237,95 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
     except PlanError as failure:
         return finish(False, failure.reason, failure.detail)
     verdict = run.u.evaluate_state()
+    detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
+    return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)
+
+
+def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], poses: list[TablePose], seed: int,
+                        lead_s: float = 0.0, fresh_scene: bool = True) -> Execution:
+    """``run_episode`` for a task of several objects (shoe organizing): ``episodes[k]`` grasps and places
+    object ``episodes[k].source.object_index``, in order, every object starting at its ``poses`` entry.
+
+    Each object is handled as one object is (closed loop: the grip measured after the grasp and on
+    arrival), the other objects obstacles where the simulator has them when its turn comes (the placed
+    shoe on the shelf, the waiting one on the table). Between objects the open hand backs straight up
+    (``EpisodePlanner.retreat``), as the expert does. The first object's symmetric turn of the goal is
+    kept for the others. Segments are named by ``plan.object_segment_name``; the verdict is the task's
+    own, over every object, once the last is placed.
+    """
+    import time
+
+    start = time.perf_counter()
+    planner.reseed(seed)
+    env.reset(seed=seed, options={"object_poses": list(poses), "reconfigure": fresh_scene})
+    run = _Run(env, lead_s)
+    symmetry = planner.goal_symmetry
+
+    def finish(success: bool, reason: str, detail: str, verdict=None) -> Execution:
+        return run.result(success, reason, detail, verdict, time.perf_counter() - start - run.seconds,
+                          planner.timings)
+
+    try:
+        return _run_objects(run, planner, episodes, finish)
+    finally:
+        planner.goal_symmetry = symmetry
+
+
+def _run_objects(run: _Run, planner: EpisodePlanner, episodes: list[Episode], finish) -> Execution:
+    """The body of ``run_objects_episode``: every object in turn, then the task's verdict."""
+    from dataclasses import replace
+
+    from affordgen_ops.trajectories.plan import object_segment_name, prepend, rename
+
+    config = planner.config
+    u = run.u
+    q_start: np.ndarray | None = None
+    try:
+        for k, episode in enumerate(episodes):
+            i = episode.source.object_index
+
+            def named(segment: PlannedSegment, k: int = k, i: int = i) -> PlannedSegment:
+                return rename(segment, object_segment_name(segment.name, k, i))
+
+            others = [planner.object_points(u.object_matrix(j)) for j in range(len(u.objects)) if j != i]
+            episode = replace(episode, obstacles=np.vstack(others) if others else None)
+            back = np.zeros((0, 7))
+            if q_start is not None:
+                back = planner.retreat(q_start)
+                q_start = planner.full_qpos(back[-1], q_start) if len(back) else q_start
+            segments, q, episode = planner.reach_sliding(episode, q_start)
+            segments[0] = prepend(segments[0], back)
+            run.run([named(s) for s in segments])
+            if not run.holding(i):
+                return finish(False, "task", f"the gripper closed but does not hold object {i}")
+            grip = run.grip(i) if config.closed_loop else invert(planner.fk(q)) @ episode.object_pose
+            carry, arms, q, turn = planner.carry(episode, q, grip, invert(grip) if config.closed_loop else None)
+            planner.goal_symmetry = (turn,)
+            run.run([named(carry)])
+            if not run.holding(i):
+                return finish(False, "task", f"object {i} left the gripper during {named(carry).name}")
+            if config.closed_loop:
+                measured = run.grip(i)
+                point = np.r_[episode.function_point, 1.0]
+                if np.linalg.norm((measured @ point)[:3] - (grip @ point)[:3]) > config.regrasp_tolerance_m:
+                    try:
+                        fix, arms = planner.correction(episode, turn, q, measured, invert(measured))
+                    except PlanError:
+                        fix = None
+                    if fix is not None:
+                        run.run([named(fix)])
+            skill = named(planner.skill(episode, arms, turn))
+            run.run([skill])
+            hold = PlannedSegment(skill.name, np.repeat(skill.qpos[-1:], 10, axis=0),
+                                  np.repeat(skill.gripper[-1:], 10), "settle", 1.0, turn)
+            for _ in range(config.max_extra_settle_steps // 10):
+                linear, angular = u.speeds(i)
+                if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
+                    break
+                run.run([hold])
+            q_start = planner.full_qpos(skill.qpos[-1], planner.rest_qpos)
+    except PlanError as failure:
+        return finish(False, failure.reason, failure.detail)
+    verdict = u.evaluate_state()
     detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
     return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)

@@ -11,6 +11,13 @@ affording and function points) this module derives what the replay formulas need
   skill; both are re-planned for every new mesh and pose, so nothing of the source's is kept;
 - the **skill segment** ``[skill_start, skill_end)``, as annotated.
 
+A demonstration of several objects (shoe organizing: two shoes, one after the other) is annotated with
+one grasp-and-skill segment per object (``demos.SkillSegment.object_index``); ``prepare_sources`` makes
+one ``SourceTrajectory`` per segment, each in its own object's frames and referenced to its own place on
+the goal (``goal_reference(task, i)``: the goal's i-th keypoint, the rack's ``shelf_left`` for the first
+shoe and ``shelf_right`` for the second). The grasp segment of a later object is looked for only after
+the previous object's skill ended.
+
 End-effector poses are the *commanded* ones (forward kinematics of the joint targets the demonstration
 sent), not the measured ones: a replay commands joint targets too, so commanded maps onto commanded, and
 any tracking lag of the source is reproduced rather than added twice.
@@ -75,29 +82,31 @@ def table_pose_matrix(pose: np.ndarray) -> np.ndarray:
 
 
 def split_segments(ee_world: np.ndarray, object_init: np.ndarray, grasp_step: int, skill_start: int,
-                   skill_end: int) -> SegmentBounds:
+                   skill_end: int, earliest: int = 0) -> SegmentBounds:
     """Where the grasp segment starts and ends, from the commanded end-effector poses.
 
     The approach starts at the latest rest of the end effector that lies between ``MIN_APPROACH_M`` and
     ``MAX_APPROACH_M`` from the grasp pose (in the object's frame), else where it was last
     ``FALLBACK_APPROACH_M`` away; the segment ends just before the end effector leaves the grasp pose.
+    ``earliest`` bounds the search from below: a later object's approach starts after the previous
+    object's skill (whose hand poses mean nothing in this object's frame).
     """
     n = len(ee_world)
-    if not 0 < grasp_step < skill_start < skill_end <= n:
+    if not 0 <= earliest < grasp_step < skill_start < skill_end <= n:
         raise AffordGenError(f"segments out of order: grasp {grasp_step}, skill [{skill_start}, {skill_end}) "
                              f"in {n} steps")
     local = invert(object_init) @ np.asarray(ee_world, dtype=float)
     positions = local[:, :3, 3]
     distance = np.linalg.norm(positions - positions[grasp_step], axis=1)
     step = np.r_[np.linalg.norm(np.diff(positions, axis=0), axis=1), np.inf]
-    before = np.arange(grasp_step)
+    before = np.arange(earliest, grasp_step)
     resting = before[(step[before] < REST_STEP_M) & (distance[before] >= MIN_APPROACH_M)
                      & (distance[before] <= MAX_APPROACH_M)]
     if len(resting):
         approach = int(resting[-1])
     else:
         far = before[distance[before] >= FALLBACK_APPROACH_M]
-        approach = int(far[-1]) if len(far) else 0
+        approach = int(far[-1]) if len(far) else earliest
     after = np.arange(grasp_step + 1, skill_start)
     moving = after[distance[after] > LIFT_START_M]
     grasp_end = int(moving[0]) - 1 if len(moving) else skill_start - 1
@@ -123,6 +132,7 @@ class SourceTrajectory:
     mesh_path: Path | None = None  #: the demonstrated object's mesh (its own canonical frame), if recorded
     alignment: np.ndarray = field(default_factory=lambda: np.eye(4))  #: its canonical frame -> the target's
     skill_alignment: np.ndarray = field(default_factory=lambda: np.eye(4))  #: ``skill_alignment`` of the task
+    object_index: int = 0  #: which of the task's objects this segment grasps and places (0 for one object)
 
     def load_mesh(self):
         """The demonstrated object's mesh in the target category's frame, or None if unknown."""
@@ -212,50 +222,85 @@ def skill_alignment(task: TaskSpec) -> np.ndarray:
 
 
 def prepare_source(demo: Demo, task: TaskSpec, fk, path: Path | str = "demo") -> SourceTrajectory:
-    """A demonstration as a ``SourceTrajectory`` of ``task`` (``fk(arm_qpos) -> 4x4`` gives commanded poses).
+    """A single-object demonstration as a ``SourceTrajectory`` of ``task`` (``fk(arm_qpos) -> 4x4`` gives
+    commanded poses): its first grasp-and-skill segment, which must grasp object 0.
 
     Raises ``DemoError`` naming the file when the demonstration cannot seed generation: no annotations,
     recorded in another task than ``task`` replays, or segments that do not fit.
     """
     path = Path(path)
-    expected = demo_task_for(task)
-    if demo.task != expected:
-        raise DemoError(path, f"recorded in {demo.task}, but {task.name} replays {expected} demonstrations")
-    ann = demo.annotations
-    if ann is None:
-        raise DemoError(path, "no annotations (grasp time, skill segment, affording and function points)")
+    ann = _checked_annotations(demo, task, path)
     seg = ann.segments[0]
     if seg.object_index != 0:
         raise DemoError(path, "only single-object demonstrations are replayed (the first segment grasps object "
                               f"{seg.object_index})")
+    return _segment_source(demo, task, fk, path, 0)
+
+
+def prepare_sources(demo: Demo, task: TaskSpec, fk, path: Path | str = "demo",
+                    num_objects: int = 1) -> list[SourceTrajectory]:
+    """A demonstration as one ``SourceTrajectory`` per object, in the order it handled them.
+
+    ``num_objects`` 1 is ``[prepare_source(...)]``. For several objects the demonstration must annotate
+    one grasp-and-skill segment per object (``demos.SkillSegment``), each object once, in the order of
+    the steps; each segment's grasp is found after the previous segment's skill has ended.
+    """
+    path = Path(path)
+    if num_objects <= 1:
+        return [prepare_source(demo, task, fk, path)]
+    ann = _checked_annotations(demo, task, path)
+    indices = [seg.object_index for seg in ann.segments]
+    if sorted(indices) != list(range(num_objects)):
+        raise DemoError(path, f"{task.name} needs one grasp-and-skill segment per object (0 .. {num_objects - 1}); "
+                              f"the annotations have segments for objects {indices}")
+    return [_segment_source(demo, task, fk, path, k) for k in range(len(ann.segments))]
+
+
+def _checked_annotations(demo: Demo, task: TaskSpec, path: Path):
+    expected = demo_task_for(task)
+    if demo.task != expected:
+        raise DemoError(path, f"recorded in {demo.task}, but {task.name} replays {expected} demonstrations")
+    if demo.annotations is None:
+        raise DemoError(path, "no annotations (grasp time, skill segment, affording and function points)")
+    return demo.annotations
+
+
+def _segment_source(demo: Demo, task: TaskSpec, fk, path: Path, k: int) -> SourceTrajectory:
+    """The ``k``-th annotated grasp-and-skill segment as a ``SourceTrajectory`` of its object."""
+    ann = demo.annotations
+    seg = ann.segments[k]
+    i = seg.object_index
+    earliest = ann.segments[k - 1].skill_end if k > 0 else 0
     align = alignment_matrix(task)
     unalign = invert(align)
     skill_align = skill_alignment(task)
     ee = np.stack([fk(q[:7]) for q in demo.action])
-    object_init = table_pose_matrix(demo.object_matrix(seg.grasp_step)) @ unalign
+    object_init = table_pose_matrix(demo.object_matrix(seg.grasp_step, i)) @ unalign
     try:
-        bounds = split_segments(ee, object_init, seg.grasp_step, seg.skill_start, seg.skill_end)
+        bounds = split_segments(ee, object_init, seg.grasp_step, seg.skill_start, seg.skill_end, earliest)
     except AffordGenError as exc:
         raise DemoError(path, str(exc)) from None
     return SourceTrajectory(
         path=path, task=task.name, demo_task=demo.task, bounds=bounds, ee=ee,
         gripper=np.asarray(demo.gripper_command, dtype=float),
-        object_init=object_init, object_at_skill=demo.object_matrix(seg.skill_start) @ invert(skill_align),
-        goal=_pose_matrix(demo.goal_pose[seg.skill_start]) @ goal_reference(demo.task),
+        object_init=object_init, object_at_skill=demo.object_matrix(seg.skill_start, i) @ invert(skill_align),
+        goal=_pose_matrix(demo.goal_pose[seg.skill_start]) @ goal_reference(demo.task, i),
         affording_point=align[:3, :3] @ np.asarray(ann.affording_point, dtype=float),
         function_point=skill_align[:3, :3] @ np.asarray(ann.function_point, dtype=float),
         mesh_path=Path(demo.mesh["path"]) if demo.mesh.get("path") else None, alignment=align,
-        skill_alignment=skill_align,
+        skill_alignment=skill_align, object_index=i,
     )
 
 
-def goal_reference(task_name: str) -> np.ndarray:
+def goal_reference(task_name: str, object_index: int = 0) -> np.ndarray:
     """4x4 in the goal's frame: where a task's skill is referenced -- the goal's named keypoint (the cup's
     rim centre, the rack's prong tip, the food's top centre), goal-axis-aligned.
 
     The same goal category comes in sizes (a handbag's rack is taller, with a longer prong, than a mug's;
     a saw's food block is longer than a knife's), so a skill replayed from another task's demonstration
-    follows its function point relative to the goal's working point, not to the goal's base.
+    follows its function point relative to the goal's working point, not to the goal's base. With several
+    objects, object ``i`` acts at the goal's ``i``-th keypoint (the shoe rack's ``shelf_left`` and
+    ``shelf_right``, which are ``ShoeOrganizeEnv.place_targets()``).
     """
     from mani_skill.utils.registration import REGISTERED_ENVS
 
@@ -269,8 +314,12 @@ def goal_reference(task_name: str) -> np.ndarray:
     for klass in env_class.__mro__:
         for value in vars(klass).values():
             if isinstance(value, goal_types) and value.category == spec.goal_category:
+                names = KEYPOINTS[spec.goal_category]
+                if not 0 <= object_index < len(names):
+                    raise AffordGenError(f"{task_name}: the {spec.goal_category} has no place for object "
+                                         f"{object_index}")
                 out = np.eye(4)
-                out[:3, 3] = value.keypoints()[KEYPOINTS[spec.goal_category][0]]
+                out[:3, 3] = value.keypoints()[names[object_index]]
                 return out
     raise AffordGenError(f"{task_name}: no {spec.goal_category} geometry on {env_class.__name__}")
 
@@ -283,6 +332,11 @@ def _pose_matrix(pq: np.ndarray) -> np.ndarray:
 
 def load_source(path: Path, task: TaskSpec, fk) -> SourceTrajectory:
     return prepare_source(read_demo(path), task, fk, path)
+
+
+def load_sources(path: Path, task: TaskSpec, fk, num_objects: int = 1) -> list[SourceTrajectory]:
+    """``prepare_sources`` of the demonstration file ``path``."""
+    return prepare_sources(read_demo(path), task, fk, path, num_objects)
 
 
 # --------------------------------------------------------------------------------------------

@@ -9,12 +9,19 @@ observed vectors are NaN and the observed flags null.
 Every attempt, including those that never reached the simulator (IK or planning failures, which have
 no rows), is listed in the file's key-value metadata ``affordgen.generation`` with its pose, outcome,
 reason and timings; ``read_episodes`` returns that list.
+
+A task with several objects (shoe organizing) keeps every column above, meaning object 0 wherever a
+column is about "the object" (``pose_*``, ``object_pose``, ``grasped``, ``contact_*``), and appends
+(``schema_for``): ``object_index`` (which object the step's segment handles) and, per further object
+``j``, ``object_{j}_pose_x/_y/_yaw_deg`` (its initial pose) and ``object_{j}_pose``, ``object_{j}_grasped``,
+``object_{j}_contact_goal``, ``object_{j}_contact_table`` (its observed state). A single-object file has
+exactly ``SCHEMA``.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +73,19 @@ SCHEMA = pa.schema([
 ])
 
 
+def schema_for(num_objects: int = 1) -> pa.Schema:
+    """``SCHEMA`` for one object; for several, ``SCHEMA`` and the per-object columns after it."""
+    if num_objects <= 1:
+        return SCHEMA
+    extra = [pa.field("object_index", pa.int8())]  #: the object the step's segment handles
+    for j in range(1, num_objects):
+        extra += [pa.field(f"object_{j}_pose_x", pa.float64()), pa.field(f"object_{j}_pose_y", pa.float64()),
+                  pa.field(f"object_{j}_pose_yaw_deg", pa.float64()), pa.field(f"object_{j}_pose", _vec(7)),
+                  pa.field(f"object_{j}_grasped", pa.bool_()), pa.field(f"object_{j}_contact_goal", pa.bool_()),
+                  pa.field(f"object_{j}_contact_table", pa.bool_())]
+    return pa.schema(list(SCHEMA) + extra)
+
+
 @dataclass
 class EpisodeRows:
     """One executed (or only planned) episode's per-step arrays."""
@@ -83,6 +103,9 @@ class EpisodeRows:
     success: bool | None
     failure_reason: str
     failure_detail: str
+    #: several objects only: per step, the object its segment handles (N,), and objects 1..'s initial poses
+    object_index: np.ndarray | None = None
+    other_poses: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 def _fixed(values: np.ndarray | None, width: int, n: int) -> pa.Array:
@@ -94,7 +117,7 @@ def _fixed(values: np.ndarray | None, width: int, n: int) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(flat, width)
 
 
-def _table(task: str, mesh: str, seed: int, rows: EpisodeRows) -> pa.Table:
+def _table(task: str, mesh: str, seed: int, rows: EpisodeRows, num_objects: int = 1) -> pa.Table:
     n = len(rows.planned_qpos) if rows.observed is None else len(rows.observed["qpos"])
     obs = rows.observed
 
@@ -136,14 +159,27 @@ def _table(task: str, mesh: str, seed: int, rows: EpisodeRows) -> pa.Table:
             SCHEMA.field("failure_reason").type),
         "failure_detail": rep(rows.failure_detail, pa.string()),
     }
-    return pa.Table.from_arrays([columns[f.name] for f in SCHEMA], schema=SCHEMA)
+    schema = schema_for(num_objects)
+    if num_objects > 1:
+        index = np.zeros(n, np.int8) if rows.object_index is None else np.asarray(rows.object_index[:n], np.int8)
+        columns["object_index"] = pa.array(index, pa.int8())
+        for j in range(1, num_objects):
+            x, y, yaw = rows.other_poses[j - 1]
+            columns[f"object_{j}_pose_x"] = rep(x, pa.float64())
+            columns[f"object_{j}_pose_y"] = rep(y, pa.float64())
+            columns[f"object_{j}_pose_yaw_deg"] = rep(yaw, pa.float64())
+            columns[f"object_{j}_pose"] = _fixed(None if obs is None else obs[f"object_{j}_pose"], 7, n)
+            for key in ("grasped", "contact_goal", "contact_table"):
+                columns[f"object_{j}_{key}"] = scalar(f"object_{j}_{key}", pa.bool_())
+    return pa.Table.from_arrays([columns[f.name] for f in schema], schema=schema)
 
 
 def write_trajectories(path: Path, task: str, mesh: str, seed: int, episodes: list[EpisodeRows],
-                       metadata: dict[str, Any]) -> Path:
-    """Write the partition's parquet atomically (the whole file or nothing)."""
-    tables = [_table(task, mesh, seed, e) for e in episodes]
-    table = pa.concat_tables(tables).unify_dictionaries() if tables else SCHEMA.empty_table()
+                       metadata: dict[str, Any], num_objects: int = 1) -> Path:
+    """Write the partition's parquet atomically (the whole file or nothing); ``num_objects`` > 1 adds the
+    per-object columns (``schema_for``)."""
+    tables = [_table(task, mesh, seed, e, num_objects) for e in episodes]
+    table = pa.concat_tables(tables).unify_dictionaries() if tables else schema_for(num_objects).empty_table()
     if tables:
         table = table.combine_chunks()
     record = {"schema": SCHEMA_NAME, **metadata}
