@@ -150,6 +150,14 @@ class TaskSpec:
     #: at +x (a half turn about z); a mug's handle is on its side and a handbag's on top (a quarter
     #: turn about y). The source mesh and its points are turned by it before they are matched.
     source_alignment: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    #: Key of the bundled source mesh when the task has its own, chosen by measurement on its own transfer
+    #: (``benchmarks/source_selection.py``); None: the source category's designated one.
+    source_key: str | None = None
+
+    @property
+    def source_mesh_key(self) -> str:
+        """Partition key of the bundled mesh this task's source demonstration is recorded on."""
+        return self.source_key or default_source_key(self.source_category)
 
     @property
     def key_prefix(self) -> str:
@@ -189,7 +197,8 @@ TASKS: Final[dict[str, TaskSpec]] = {
                  "mug", "handle_grip", "handle_hole", _MUG_RANGE, "AffordGen-HandbagHang-v1",
                  source_alignment=((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0))),
         TaskSpec("saw-cut", "saw", "food_block", "handle_center", "blade_edge_mid",
-                 "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-SawCut-v1"),
+                 "knife", "handle_center", "blade_edge_mid", _KNIFE_RANGE, "AffordGen-SawCut-v1",
+                 source_key="knife_001"),
     )
 }
 
@@ -283,9 +292,26 @@ def mesh_split(partition_key: str, unseen_fraction: float = 0.3) -> str:
 BUNDLED_MESH_LIBRARY: Final = "data/meshes"
 
 
+#: Bundled source meshes chosen by measurement rather than by name (``benchmarks/source_selection.py``): every
+#: other mesh gets its points by correspondence from the source, so its shape bounds every later stage. From
+#: ``teapot_000`` the spout tip landed on a mug's foot (39.5 % of the diagonal over the bundled mugs;
+#: ``teapot_002``: 6.9 %, and 1.0 against 2.4 % on the other teapots); from ``knife_000`` the knife's own points
+#: landed up to 7.4 % off on the other bundled knives (``knife_004``: 3.1 %). A category not listed keeps
+#: ``<category>_000`` (the mug's was within the selection's margin of the best). A cross-category task can
+#: have its own (``TaskSpec.source_key``): saw-cut's ``knife_001`` carries the blade edge 5.9 % off onto saws,
+#: ``knife_004`` 12.4 %.
+SOURCE_KEYS: Final = {"teapot": "teapot_002", "knife": "knife_004"}
+
+
 def default_source_key(category: str) -> str:
     """Partition key of a category's designated source mesh in the bundled library (``mug_000``)."""
-    return f"{category}_000"
+    return SOURCE_KEYS.get(category, f"{category}_000")
+
+
+def source_keys(category: str) -> set[str]:
+    """Every bundled mesh of ``category`` that some task records its source demonstration on."""
+    keys = {t.source_mesh_key for t in TASKS.values() if t.source_category == category}
+    return keys | {default_source_key(category)}
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from affordgen_ops.canonical_store import CanonicalMesh, canonicalise_entry, read_canonical
-from affordgen_ops.conventions import TASKS, TaskSpec, default_source_key
+from affordgen_ops.conventions import TASKS, TaskSpec
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.meshes.catalog import MeshEntry, resolve_key
 from affordgen_ops.storage import write_json_atomic
@@ -66,8 +66,8 @@ def task_spec(name: str) -> TaskSpec:
 
 
 def source_entry(task: TaskSpec, library: Path, source_key: str | None = None) -> MeshEntry:
-    """The library file of a task's source mesh (the source category's designated one by default)."""
-    return resolve_key(library, task.source_category, source_key or default_source_key(task.source_category))
+    """The library file of a task's source mesh (``TaskSpec.source_mesh_key`` by default)."""
+    return resolve_key(library, task.source_category, source_key or task.source_mesh_key)
 
 
 def prepare_task_source(task: TaskSpec, entry: MeshEntry, out_dir: Path) -> TaskSource:

@@ -11,7 +11,7 @@ import base64
 import dagster as dg
 
 from affordgen_ops import canonical_store
-from affordgen_ops.conventions import MANIPULATED_CATEGORIES, SIZE_RANGES, default_source_key
+from affordgen_ops.conventions import MANIPULATED_CATEGORIES, SIZE_RANGES, source_keys
 from affordgen_ops.errors import AffordGenError
 from pipelines.partitions import mesh_partitions
 from pipelines.resources import MeshLibrary, StorageRoot
@@ -47,7 +47,7 @@ def build_canonical_meshes_asset(category: str) -> dg.AssetsDefinition:
         dg.AssetCheckSpec(
             CHECK_KEYPOINTS, asset=key,
             description="Every keypoint of the category is present where a sidecar gives keypoints "
-            "(required for the category's source mesh).",
+            "(required for a task's source mesh).",
         ),
     ]
 
@@ -83,7 +83,7 @@ def build_canonical_meshes_asset(category: str) -> dg.AssetsDefinition:
         summary = output.summary
         size = SIZE_RANGES[category]
         diagonal = float(summary["bbox_diagonal_m"])
-        required = partition == default_source_key(category) and category in MANIPULATED_CATEGORIES
+        required = partition in source_keys(category) and category in MANIPULATED_CATEGORIES
         missing = output.missing_keypoints
         check_results = [
             dg.AssetCheckResult(

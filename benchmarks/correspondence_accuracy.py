@@ -1,8 +1,11 @@
 """Keypoint correspondence accuracy and speed on generated meshes, as markdown tables.
 
 For each task (in category: teapot, mug, knife; cross-category: teapot -> mug, mug -> handbag, knife -> saw)
-the source is seed 0 of the source category and the targets are the next seeds that generate; the error of
-each keypoint is its distance to the generator's ground truth divided by the target's bounding-box diagonal.
+the source is the pipeline's: the bundled mesh the task transfers from (``conventions.default_source_key``
+for a category, ``TaskSpec.source_mesh_key`` for a cross-category task), canonicalised as the
+``canonical_meshes`` asset does it (``--source generated``: seed 0 of the category's generator, as before
+2026-12-15). The targets are the generator's seeds from ``--first-seed`` on; the error of each keypoint is
+its distance to the generator's ground truth divided by the target's bounding-box diagonal.
 Both baselines copy the source keypoint in a normalised canonical frame (centred on the bounding box, scaled
 by its diagonal, or by each extent). "conf. wrong" is the share of keypoints with confidence at least
 ``HIGH_CONFIDENCE`` and error above 10 %.
@@ -33,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from affordgen_ops import correspondence as corr
-from affordgen_ops.conventions import KEYPOINTS, TASKS
+from affordgen_ops.conventions import KEYPOINTS, TASKS, default_source_key
 from affordgen_ops.features import Dinov2Backend, FeatureMaps, bundled_state_dict
 from affordgen_ops.meshes.generators import generate
 from affordgen_ops.sidecar import transform_points
@@ -46,15 +49,19 @@ class Task:
     target_category: str
     #: source keypoint name -> target keypoint name
     keypoints: tuple[tuple[str, str], ...]
+    #: the bundled source mesh the pipeline transfers from (the category's, or the cross-category task's own)
+    source_key: str = ""
 
 
 def tasks() -> list[Task]:
-    out = [Task(c, c, c, tuple((k, k) for k in KEYPOINTS[c])) for c in ("teapot", "mug", "knife")]
+    out = [Task(c, c, c, tuple((k, k) for k in KEYPOINTS[c]), default_source_key(c))
+           for c in ("teapot", "mug", "knife")]
     for spec in TASKS.values():
         if spec.source_category != spec.category:
             pairs = ((spec.source_affording_point, spec.affording_point),
                      (spec.source_function_point, spec.function_point))
-            out.append(Task(f"{spec.source_category}->{spec.category}", spec.source_category, spec.category, pairs))
+            out.append(Task(f"{spec.source_category}->{spec.category}", spec.source_category, spec.category, pairs,
+                            spec.source_mesh_key))
     return out
 
 
@@ -113,6 +120,37 @@ def _raw_pose(gen, seed: int):
     return mesh, sidecar.keypoints, sidecar.raw_to_canonical
 
 
+def designated_source(category: str, source_key: str) -> Instance:
+    """A bundled source mesh of ``category`` as the pipeline canonicalises it: its mesh and points in its
+    (estimated) canonical frame, the frame every transfer of the pipeline starts from."""
+    from affordgen_ops.canonical_store import canonicalise_entry, read_canonical
+    from affordgen_ops.conventions import BUNDLED_MESH_LIBRARY
+    from affordgen_ops.meshes.catalog import resolve_key
+
+    key = (category, source_key)
+    if key not in _INSTANCE_CACHE:
+        root = Path(__file__).resolve().parents[1]
+        entry = resolve_key(root / BUNDLED_MESH_LIBRARY, category, source_key)
+        with tempfile.TemporaryDirectory() as tmp:
+            canonicalise_entry(entry, Path(tmp) / entry.key)
+            canonical = read_canonical(Path(tmp) / entry.key)
+            mesh = canonical.load_mesh()
+        diag = float(np.linalg.norm(mesh.extents))
+        _INSTANCE_CACHE[key] = Instance(-1, mesh, dict(canonical.keypoints), dict(canonical.keypoints), np.eye(4),
+                                        diag, np.asarray(canonical.raw_to_canonical))
+    return _INSTANCE_CACHE[key]
+
+
+def source_instance(task: Task, source: str, poses: str) -> Instance:
+    """``designated`` (the pipeline's source for ``task``) or ``generated`` (seed 0 of the generator)."""
+    if source == "designated":
+        return designated_source(task.source_category, task.source_key)
+    inst = instance(task.source_category, 0, poses)
+    if inst is None:
+        raise SystemExit(f"{task.source_category}: generator seed 0 fails; no source")
+    return inst
+
+
 def targets(category: str, count: int, poses: str, first_seed: int = 1) -> list[Instance]:
     out, seed = [], first_seed
     while len(out) < count and seed < first_seed + 4 * count + 10:
@@ -164,13 +202,13 @@ class Row:
 
 
 def run(config: corr.CorrespondenceConfig, task_list: Sequence[Task], count: int, poses: str,
-        backend=None, first_seed: int = 1) -> tuple[list[Row], list[float]]:
+        backend=None, first_seed: int = 1, source: str = "designated") -> tuple[list[Row], list[float]]:
     rows: list[Row] = []
     times: list[float] = []
     base_config = config
     for task in task_list:
         config = corr.config_for(task.source_category, task.target_category, base_config)
-        src = instance(task.source_category, 0, poses)
+        src = source_instance(task, source, poses)
         src_kps = {s: src.keypoints[s] for s, _ in task.keypoints}
         prepared = corr.prepare_source(src.mesh, src_kps, config, backend)
         task_rows = {t: Row(task.name, t, [], [], [], 0, 0) for _, t in task.keypoints}
@@ -271,7 +309,7 @@ def flip_test(count: int) -> str:
     for score in ("similarity", "prior"):
         config = corr.CorrespondenceConfig(flip_score=score)
         for task in tasks()[:3]:
-            src = instance(task.source_category, 0, "gt")
+            src = source_instance(task, "designated", "gt")
             src_kps = {s: src.keypoints[s] for s, _ in task.keypoints}
             prepared = corr.prepare_source(src.mesh, src_kps, config, backend=memo)
             for flip in ("identity", "rot_z_180", "mirror_y"):
@@ -308,6 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", help="task names (default: all six)")
     parser.add_argument("--first-seed", type=int, default=1,
                         help="first target seed (default 1; e.g. 31 for targets no default was tuned on)")
+    parser.add_argument("--source", choices=["designated", "generated"], default="designated",
+                        help="designated: the bundled source the pipeline transfers from; generated: seed 0")
     parser.add_argument("--sweep", action="store_true", help="the parameter sweep instead of the tables")
     parser.add_argument("--flip-test", action="store_true", help="recovery of deliberately flipped targets")
     parser.add_argument("--only", nargs="+", help="sweep: run only the variants whose label contains one of these")
@@ -327,10 +367,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for poses in args.poses:
             for backend in args.backends:
                 config = corr.CorrespondenceConfig(backend=backend, weights=args.weights)
-                rows, times = run(config, task_list, args.targets, poses, first_seed=args.first_seed)
+                rows, times = run(config, task_list, args.targets, poses, first_seed=args.first_seed,
+                                  source=args.source)
                 mean_med, worst, wrong = summary(rows)
                 seeds = f", target seeds from {args.first_seed}" if args.first_seed != 1 else ""
-                out.append(table(rows, f"backend {backend}, {poses} canonical poses{seeds}"))
+                source = ("designated bundled sources" if args.source == "designated" else "generated seed-0 sources")
+                out.append(table(rows, f"backend {backend}, {poses} canonical poses, {source}{seeds}"))
                 out.append("")
                 out.append(f"Mean of medians {pct(mean_med)} %, worst median {pct(worst)} %, confidently wrong "
                            f"{pct(wrong)} %; time per target (render + features + match, source prepared once): "

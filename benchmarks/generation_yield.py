@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -99,7 +100,9 @@ def _run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
     t0 = time.perf_counter()
     transferred = transferred_keypoints(task, source_dir, mesh)
     transfer_s = time.perf_counter() - t0
-    source_points = read_task_source(source_dir).keypoints_for_target()
+    task_source = read_task_source(source_dir)
+    source_points = task_source.keypoints_for_target()
+    source_key = task_source.canonical.key  # the bundled mesh the source demonstration was recorded on
     variants = {
         "transferred": {k: np.asarray(v["canonical"]) for k, v in transferred.items()},
         "ground truth": {k: truth[k] for k in (spec.affording_point, spec.function_point)},
@@ -115,7 +118,7 @@ def _run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
                                         args["seed"], out, mesh_name=asset.name, check_keypoints=truth)
             rows.append({"task": task, "mesh": asset.name, "variant": variant, "simulated": True,
                          "summary": summary.to_json(episodes=True), "keypoint_error_m": errors,
-                         "diagonal_m": diagonal, "transfer_s": transfer_s})
+                         "diagonal_m": diagonal, "transfer_s": transfer_s, "source_key": source_key})
             print(f"  {task} {asset.name} {variant}: {summary.successes}/{summary.attempts} "
                   f"{summary.failures_by_reason} {summary.seconds:.0f}s", file=sys.stderr, flush=True)
         if mesh_index < args["throughput_meshes"]:
@@ -126,7 +129,7 @@ def _run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:
                   f"{summary.seconds:.0f}s", file=sys.stderr, flush=True)
             rows.append({"task": task, "mesh": asset.name, "variant": "transferred", "simulated": False,
                          "summary": summary.to_json(episodes=True), "keypoint_error_m": errors,
-                         "diagonal_m": diagonal, "transfer_s": transfer_s})
+                         "diagonal_m": diagonal, "transfer_s": transfer_s, "source_key": source_key})
     return rows
 
 
@@ -137,11 +140,13 @@ def prepare(task: str, storage: Path) -> None:
 
 
 def yield_table(rows: list[dict], tasks: list[str], variants: list[str]) -> str:
-    lines = ["| task | target | " + " | ".join(f"yield, {v}" for v in variants)
+    lines = ["| task | source | target | " + " | ".join(f"yield, {v}" for v in variants)
              + " | failures (ik / planning / task / setup), transferred"
              + " | keypoint error, transferred (mm, % of diag.) |",
-             "| --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
+             "| --- | --- | --- | " + " | ".join("---" for _ in variants) + " | --- | --- |"]
     for task in tasks:
+        # the source mesh the rows were measured from (rows from before it was recorded say "-")
+        source = ", ".join(sorted({r.get("source_key") or "-" for r in rows if r["task"] == task}))
         cells = []
         for variant in variants:
             sel = [r["summary"] for r in rows if r["task"] == task and r["variant"] == variant and r["simulated"]]
@@ -154,7 +159,8 @@ def yield_table(rows: list[dict], tasks: list[str], variants: list[str]) -> str:
         errs = [e for r in sel for e in r["keypoint_error_m"].values()]
         rel = [e / r["diagonal_m"] for r in sel for e in r["keypoint_error_m"].values()]
         err = f"{1000 * sum(errs) / len(errs):.1f} mm, {100 * sum(rel) / len(rel):.1f} %" if errs else "-"
-        lines.append(f"| {task} | {TARGETS.get(task, 0):.0%} | " + " | ".join(cells)
+        target = f"{TARGETS[task]:.0%}" if task in TARGETS else "-"  # shoe-organize: no generation target
+        lines.append(f"| {task} | {source} | {target} | " + " | ".join(cells)
                      + f" | {fails['ik']} / {fails['planning']} / {fails['task']} / {fails['setup']} | {err} |")
     return "\n".join(lines)
 
@@ -250,7 +256,9 @@ def main() -> int:
                                              "complete": False}, indent=1))
 
     if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
+        # spawned, not forked: the parent may have run the simulator or torch (recording a source
+        # demonstration), and a fork of a process with those threads deadlocks in the child
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             for result in pool.map(run_unit, *zip(*units, strict=True), [unit_args] * len(units)):
                 keep(result)
     else:

@@ -1,6 +1,6 @@
 """Regenerate the bundled sample library ``data/meshes/<category>/`` and its contact sheet.
 
-Five meshes per manipulated category (index 000 is the category's designated source mesh,
+Five meshes per manipulated category (one of them the category's designated source mesh,
 ``conventions.default_source_key``) and two per goal category; shoes come as left/right pairs of one
 shape (shoe_000 left, shoe_001 right, ...). Every file is in a random raw pose with a ground-truth
 sidecar. Deterministic: running it again rewrites byte-identical files.

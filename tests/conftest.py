@@ -24,16 +24,20 @@ def real_meshes() -> Path:
 
 @pytest.fixture
 def make_project(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    """A factory for a temporary project: ``count`` generated meshes of ``category`` (seeds 0..count-1, so
-    ``_000`` is the source), a storage root and a DAGSTER_HOME, and Definitions rebuilt to read them."""
+    """A factory for a temporary project: ``count`` generated meshes of ``category`` (seed 0 under the
+    category's designated source key, seeds 1.. under ``<category>_000`` on, skipping it), a storage root
+    and a DAGSTER_HOME, and Definitions rebuilt to read them."""
+    from affordgen_ops.conventions import default_source_key
     from affordgen_ops.meshes.generators import generate
     from affordgen_ops.meshes.library import write_generated
     from pipelines.definitions import build_definitions
 
     def make(category: str, count: int, deployment: str | None = None) -> Path:
         library = tmp_path / "library"
-        for seed in range(count):
-            write_generated(generate(category, seed), library / category / f"{category}_{seed:03d}.obj")
+        source = default_source_key(category)
+        keys = [source] + [k for k in (f"{category}_{i:03d}" for i in range(count)) if k != source][: count - 1]
+        for seed, key in enumerate(keys):
+            write_generated(generate(category, seed), library / category / f"{key}.obj")
         home = tmp_path / "dagster_home"
         home.mkdir()
         (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")

@@ -9,6 +9,9 @@ initial poses (episode seeds) at which an earlier expert failed, so the fix stay
   the old grip broke off its IK branch ("the pour's poses leave the arm's IK branch");
 - mug-hang seed 0: the grip turned a little during the long carry, and the threading planned for the
   old grip was out of reach ("no collision-free IK").
+
+The teapot seeds failed on ``teapot_000``, the teapot source until 2026-12-15; they are kept on the
+designated source (``teapot_002``), where the same two failure modes would show.
 """
 
 from __future__ import annotations

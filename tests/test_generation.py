@@ -178,7 +178,7 @@ def test_reading_something_else_fails_clearly(tmp_path: Path):
 # ------------------------------------------------------------------------------------------ end to end
 @pytest.fixture(scope="module")
 def knife_source(tmp_path_factory) -> Path:
-    """The knife-cut task's source (bundled knife_000) and one expert demonstration, in a temporary storage."""
+    """The knife-cut task's source (the bundled designated one) and one expert demonstration, in a temporary storage."""
     pytest.importorskip("sapien")
     from affordgen_ops.task_source import prepare_task_source, source_entry
     from affordgen_ops.trajectories.source import record_source_demo

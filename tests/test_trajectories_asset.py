@@ -25,13 +25,13 @@ from pipelines.definitions import build_definitions
 
 KEY = dg.AssetKey(["knife_cut", "trajectories"])
 OP = "knife_cut__trajectories"
-TARGET = "knife_001"
+TARGET = "knife_000"
 
 
 @pytest.fixture
 def project(make_project) -> Path:
-    """A library of two generated knives (knife_000 is the task's source, knife_001 the target), a storage
-    root and a DAGSTER_HOME, all temporary."""
+    """A library of two generated knives (seed 0 under the task's designated source key, and knife_000, the
+    target), a storage root and a DAGSTER_HOME, all temporary."""
     return make_project("knife", 2, deployment="ci")
 
 
@@ -90,7 +90,7 @@ def test_trajectories_asset_materialises_one_mesh(project: Path) -> None:
     failures = meta["failures_by_reason"].value
     assert set(failures) == {"ik", "planning", "task"} and successes + sum(failures.values()) == 1
     assert meta["seconds"].value > 0 and "simulation_s" in meta["timings_s"].value
-    assert meta["outcomes"].value.startswith("![knife-cut/knife_001](data:image/png;base64,")
+    assert meta["outcomes"].value.startswith("![knife-cut/knife_000](data:image/png;base64,")
     assert meta["content_hash"].value
     assert successes >= 1, json.dumps(episodes)
 

@@ -172,7 +172,7 @@ def asset_from_mesh_file(
 
 
 def library_mesh_path(category: str, library: Path | None = None) -> Path:
-    """The bundled library's source mesh file of ``category`` (``data/meshes/<category>/<category>_000.obj``)."""
+    """The bundled library's designated source mesh file of ``category`` (``conventions.default_source_key``)."""
     root = Path(library) if library is not None else PROJECT_ROOT / BUNDLED_MESH_LIBRARY
     return root / category / f"{default_source_key(category)}.obj"
 

@@ -10,6 +10,8 @@ run's outputs) and ``transferred_keypoints`` (the source's two points carried on
 
 from __future__ import annotations
 
+import json
+import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +24,9 @@ from affordgen_ops.errors import AffordGenError
 from affordgen_ops.storage import write_bytes_atomic, write_json_atomic
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
+#: Camera elevations for a keypoint the default rig cannot see (the same as the keypoint_correspondences
+#: asset's ``ELEVATIONS_WITH_BELOW``).
+ELEVATIONS_WITH_BELOW = (20.0, 50.0, -40.0)
 
 
 def default_storage_root() -> Path:
@@ -49,6 +54,12 @@ def ensure_task_source(task: str, source_dir: Path, library: Path | None = None,
     say = log or (lambda msg: print(msg, file=sys.stderr))
     spec = TASKS[task]
     source_dir = Path(source_dir)
+    stale = _stale_source_key(source_dir / SOURCE_RECORD, spec.source_mesh_key)
+    if stale is not None:
+        # demonstrations recorded on another mesh than the designated source cannot be replayed from its points
+        say(f"{task}: {source_dir} holds source {stale}, the designated source is "
+            f"{spec.source_mesh_key}: preparing and recording it again")
+        shutil.rmtree(source_dir)
     if not (source_dir / SOURCE_RECORD).exists():
         say(f"{task}: preparing the task source in {source_dir}")
         prepare_task_source(spec, source_entry(spec, Path(library or default_library())), source_dir)
@@ -59,6 +70,15 @@ def ensure_task_source(task: str, source_dir: Path, library: Path | None = None,
     if not demos:
         raise AffordGenError(f"{source_dir / 'demos'}: no source demonstrations (*.mcap) for {task}")
     return demos
+
+
+def _stale_source_key(record: Path, designated: str) -> str | None:
+    """The source key a task source record names when it is not ``designated`` (None: current or absent)."""
+    try:
+        key = json.loads(record.read_text()).get("source_key")
+    except (OSError, ValueError):
+        return None
+    return key if key and key != designated else None
 
 
 @dataclass(frozen=True)
@@ -101,8 +121,17 @@ def transferred_keypoints(task: str, source_dir: Path, target_mesh: trimesh.Trim
         # agree, so across categories it is dropped -- the command line and the benchmark transfer exactly
         # as the pipeline does
         config = config.replace(vote_prior_sigma=None)
-    result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
-                                config, target_raw_to_canonical=raw_to_canonical)
+    try:
+        result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
+                                    config, target_raw_to_canonical=raw_to_canonical)
+    except AffordGenError as exc:
+        # a point no default camera sees (a shoe's sole_center, underneath): the asset's fallback, a rig that
+        # also looks from below (assets/task_assets._transfer_with_views_from_below)
+        if "no source neighbour is visible" not in str(exc):
+            raise
+        result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
+                                    config.replace(elevations_deg=ELEVATIONS_WITH_BELOW),
+                                    target_raw_to_canonical=raw_to_canonical)
     out = {}
     for name in (spec.affording_point, spec.function_point):
         kp = result.keypoints[name]
@@ -117,7 +146,6 @@ def write_keypoints(path: Path, keypoints: dict[str, dict]) -> Path:
 def keypoints_from_correspondence(path: Path, task: str) -> dict[str, np.ndarray]:
     """The task's two points (canonical frame) from a ``keypoint_correspondences`` record
     (``<storage>/keypoint_correspondences/<task>/<mesh>/correspondence.json``)."""
-    import json
 
     from affordgen_ops.errors import MeshInputError
 
