@@ -15,6 +15,29 @@ os.environ.setdefault("AFFORDGEN_DEPLOYMENT", "ci")
 
 
 @pytest.fixture(scope="session")
+def recorded_source(tmp_path_factory):
+    """A factory: task name -> its source folder in a temporary storage (``<storage>/source_demos/<task>``):
+    the bundled designated source mesh and points, and one expert demonstration (seed 0), made once."""
+    made: dict[str, Path] = {}
+
+    def make(task: str) -> Path:
+        if task not in made:
+            pytest.importorskip("sapien")
+            from affordgen_ops.conventions import TASKS
+            from affordgen_ops.task_source import prepare_task_source, source_entry
+            from affordgen_ops.trajectories.source import record_source_demo
+
+            spec = TASKS[task]
+            source_dir = tmp_path_factory.mktemp("storage") / "source_demos" / task
+            prepare_task_source(spec, source_entry(spec, REPO_ROOT / "data" / "meshes"), source_dir)
+            record_source_demo(task, source_dir, seed=0, episodes=1)
+            made[task] = source_dir
+        return made[task]
+
+    return make
+
+
+@pytest.fixture(scope="session")
 def real_meshes() -> Path:
     if not REAL_MESHES.is_dir():
         pytest.skip(f"real meshes not found at {REAL_MESHES}")

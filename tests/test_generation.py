@@ -177,17 +177,9 @@ def test_reading_something_else_fails_clearly(tmp_path: Path):
 
 # ------------------------------------------------------------------------------------------ end to end
 @pytest.fixture(scope="module")
-def knife_source(tmp_path_factory) -> Path:
+def knife_source(recorded_source) -> Path:
     """The knife-cut task's source (the bundled designated one) and one expert demonstration, in a temporary storage."""
-    pytest.importorskip("sapien")
-    from affordgen_ops.task_source import prepare_task_source, source_entry
-    from affordgen_ops.trajectories.source import record_source_demo
-
-    spec = TASKS["knife-cut"]
-    source_dir = tmp_path_factory.mktemp("storage") / "source_demos" / "knife-cut"
-    prepare_task_source(spec, source_entry(spec, REPO / "data" / "meshes"), source_dir)
-    record_source_demo("knife-cut", source_dir, seed=0, episodes=1)
-    return source_dir
+    return recorded_source("knife-cut")
 
 
 @pytest.mark.sim

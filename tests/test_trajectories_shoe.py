@@ -19,21 +19,11 @@ import pytest
 
 from affordgen_ops.conventions import TASKS
 
-REPO = Path(__file__).resolve().parent.parent
-
 
 @pytest.fixture(scope="module")
-def shoe_source(tmp_path_factory) -> Path:
+def shoe_source(recorded_source) -> Path:
     """The shoe-organize task's source (the bundled one) and one expert demonstration, in a temporary storage."""
-    pytest.importorskip("sapien")
-    from affordgen_ops.task_source import prepare_task_source, source_entry
-    from affordgen_ops.trajectories.source import record_source_demo
-
-    spec = TASKS["shoe-organize"]
-    source_dir = tmp_path_factory.mktemp("storage") / "source_demos" / "shoe-organize"
-    prepare_task_source(spec, source_entry(spec, REPO / "data" / "meshes"), source_dir)
-    record_source_demo("shoe-organize", source_dir, seed=0, episodes=1)
-    return source_dir
+    return recorded_source("shoe-organize")
 
 
 @pytest.mark.sim

@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -340,75 +341,32 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[s
     lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
     aff = planned[spec.affording_point]
     fun = planned[spec.function_point]
-    totals = dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+    totals = _new_totals()
     outcomes: list[EpisodeOutcome] = []
     rows: list[EpisodeRows] = []
-    target_mesh = asset.load_mesh() if config.plan.adapt_grasp else None
-    adjusts: dict[int, np.ndarray] = {}
-    slides: dict[int, np.ndarray] = {}
+    adjustments = _GraspAdjustments(config.plan, asset, aff)
     for i, pose in enumerate(poses):
         ep_seed = episode_seed(config.seed, mesh, i)
         k = i % len(session.sources)
         src = session.sources[k]
-        if k not in adjusts:
-            source_mesh = src.load_mesh() if config.plan.adapt_grasp else None
-            adjusts[k] = np.eye(4) if source_mesh is None else grasp_turn(
-                source_mesh, src.affording_point, target_mesh, aff, src.approach())
-        if k not in slides:
-            slides[k] = grasp_slide_axis(target_mesh if target_mesh is not None else asset.load_mesh(), aff,
-                                         src.approach()) if config.plan.slide_grasp else np.zeros(3)
+        adjust, slide = adjustments.of(k, src)
         outcome = EpisodeOutcome(i, ep_seed, pose, src.path.name, None, "", "")
-        outcome.grasp_turn_deg = round(float(np.degrees(np.arctan2(adjusts[k][1, 0], adjusts[k][0, 0]))), 1) \
-            if np.allclose(adjusts[k][2, :3], [0, 0, 1]) else round(float(np.degrees(np.arccos(
-                np.clip((np.trace(adjusts[k][:3, :3]) - 1) / 2, -1, 1)))), 1)
-        episode = Episode(src, aff, fun, pose.matrix(0.0), goal, adjusts[k], slides[k])
-        if config.simulate:
-            run = run_episode(session.env, planner, episode, pose, ep_seed, lead)
-            totals["simulation_s"] += run.simulation_s
-            totals["planning_s"] += run.planning_s
-            outcome.timings_s = {"planning_s": run.planning_s, **run.planner_timings, "simulation_s": run.simulation_s}
-            outcome.success = run.success
-            outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
-            outcome.metrics = run.metrics
-            segments, actions, observed = run.segments, run.actions, run.observed
-        else:
-            t0 = time.perf_counter()
-            try:
-                plan = planner.plan(episode, ep_seed)
-                segments = plan.segments
-            except PlanError as failure:
-                outcome.success, outcome.failure_reason, outcome.failure_detail = False, failure.reason, failure.detail
-                segments = []
-            outcome.timings_s = {"planning_s": time.perf_counter() - t0, **planner.timings}
-            totals["planning_s"] += outcome.timings_s["planning_s"]
-            actions = EpisodePlan(segments, pose.matrix(0.0), planner.dt).actions(lead) if segments else None
-            observed = None
-        for key in ("ik_s", "transition_s"):
-            totals[key] += outcome.timings_s.get(key, 0.0)
-        outcome.methods = {s.name: s.method for s in segments if s.name.startswith("transition")}
-        outcome.slowdown = {s.name: round(s.slowdown, 3) for s in segments if s.method == "replay"}
-        outcome.skill_turn_deg = next((s.turn_deg for s in segments if s.name == "skill"), None)
+        outcome.grasp_turn_deg = _turn_deg(adjust)
+        episode = Episode(src, aff, fun, pose.matrix(0.0), goal, adjust, slide)
+        segments, actions, observed = _execute(
+            config, planner, outcome, totals, pose.matrix(0.0), lead,
+            simulate=partial(run_episode, session.env, planner, episode, pose, ep_seed, lead),
+            plan=partial(planner.plan, episode, ep_seed))
         if segments:
-            executed = EpisodePlan(segments, pose.matrix(0.0), planner.dt)
-            t0 = time.perf_counter()
-            qpos = executed.qpos()
-            planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
-            totals["fk_s"] += time.perf_counter() - t0
-            outcome.steps = len(qpos)
+            executed, qpos, planned_ee = _planned_states(session, segments, pose.matrix(0.0), planner.dt, outcome,
+                                                         totals)
             rows.append(EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
                                     executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
                                     outcome.success, outcome.failure_reason, outcome.failure_detail))
         outcomes.append(outcome)
         if progress:
             progress(i, len(poses), outcome)
-    failures = dict.fromkeys(FAILURE_REASONS, 0)
-    for o in outcomes:
-        if o.failure_reason:
-            failures[o.failure_reason] += 1
-    successes = sum(1 for o in outcomes if (o.success if config.simulate else not o.failure_reason))
-    summary = GenerationSummary(spec.name, mesh, config.seed, len(outcomes), successes, failures, 0.0, totals,
-                                config.simulate, outcomes, pose_coverage=pose_coverage(region, poses))
-    return summary, rows
+    return _summary(spec, mesh, config, outcomes, totals, pose_coverage(region, poses)), rows
 
 
 def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray],
@@ -432,61 +390,28 @@ def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned
     lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
     aff = planned[spec.affording_point]
     fun = planned[spec.function_point]
-    totals = dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+    totals = _new_totals()
     outcomes: list[EpisodeOutcome] = []
     rows: list[EpisodeRows] = []
-    target_mesh = asset.load_mesh() if (config.plan.adapt_grasp or config.plan.slide_grasp) else None
-    adjusts: dict[tuple[int, int], np.ndarray] = {}
-    slides: dict[tuple[int, int], np.ndarray] = {}
+    adjustments = _GraspAdjustments(config.plan, asset, aff)
     for e, poses in enumerate(episodes_poses):
         ep_seed = episode_seed(config.seed, mesh, e)
         k = e % len(session.object_sources)
         parts = session.object_sources[k]
         episodes = []
         for n, src in enumerate(parts):
-            key = (k, n)
-            if key not in adjusts:
-                source_mesh = src.load_mesh() if config.plan.adapt_grasp else None
-                adjusts[key] = np.eye(4) if source_mesh is None else grasp_turn(
-                    source_mesh, src.affording_point, target_mesh, aff, src.approach())
-                slides[key] = grasp_slide_axis(target_mesh, aff, src.approach()) if config.plan.slide_grasp \
-                    else np.zeros(3)
+            adjust, slide = adjustments.of((k, n), src)
             i = src.object_index
-            episodes.append(Episode(src, aff, fun, poses[i].matrix(0.0), goals[i], adjusts[key], slides[key]))
+            episodes.append(Episode(src, aff, fun, poses[i].matrix(0.0), goals[i], adjust, slide))
         outcome = EpisodeOutcome(e, ep_seed, poses[0], parts[0].path.name, None, "", "", object_poses=list(poses))
-        outcome.grasp_turn_deg = _turn_deg(adjusts[(k, 0)])
-        if config.simulate:
-            run = run_objects_episode(session.env, planner, episodes, poses, ep_seed, lead)
-            totals["simulation_s"] += run.simulation_s
-            totals["planning_s"] += run.planning_s
-            outcome.timings_s = {"planning_s": run.planning_s, **run.planner_timings, "simulation_s": run.simulation_s}
-            outcome.success = run.success
-            outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
-            outcome.metrics = run.metrics
-            segments, actions, observed = run.segments, run.actions, run.observed
-        else:
-            t0 = time.perf_counter()
-            try:
-                segments = planner.plan_objects(episodes, ep_seed).segments
-            except PlanError as failure:
-                outcome.success, outcome.failure_reason, outcome.failure_detail = False, failure.reason, failure.detail
-                segments = []
-            outcome.timings_s = {"planning_s": time.perf_counter() - t0, **planner.timings}
-            totals["planning_s"] += outcome.timings_s["planning_s"]
-            actions = EpisodePlan(segments, poses[0].matrix(0.0), planner.dt).actions(lead) if segments else None
-            observed = None
-        for key in ("ik_s", "transition_s"):
-            totals[key] += outcome.timings_s.get(key, 0.0)
-        outcome.methods = {s.name: s.method for s in segments if s.name.startswith("transition")}
-        outcome.slowdown = {s.name: round(s.slowdown, 3) for s in segments if s.method == "replay"}
-        outcome.skill_turn_deg = next((s.turn_deg for s in segments if s.name.startswith("skill")), None)
+        outcome.grasp_turn_deg = _turn_deg(episodes[0].grasp_adjust)
+        segments, actions, observed = _execute(
+            config, planner, outcome, totals, poses[0].matrix(0.0), lead,
+            simulate=partial(run_objects_episode, session.env, planner, episodes, poses, ep_seed, lead),
+            plan=partial(planner.plan_objects, episodes, ep_seed))
         if segments:
-            executed = EpisodePlan(segments, poses[0].matrix(0.0), planner.dt)
-            t0 = time.perf_counter()
-            qpos = executed.qpos()
-            planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
-            totals["fk_s"] += time.perf_counter() - t0
-            outcome.steps = len(qpos)
+            executed, qpos, planned_ee = _planned_states(session, segments, poses[0].matrix(0.0), planner.dt,
+                                                         outcome, totals)
             index = np.concatenate([np.full(len(s.qpos), i, np.int8)
                                     for s, i in zip(segments, _segment_objects(segments), strict=True)])
             rows.append(EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
@@ -496,18 +421,92 @@ def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned
         outcomes.append(outcome)
         if progress:
             progress(e, len(episodes_poses), outcome)
+    coverage = pose_coverage(regions[0], [p[0] for p in episodes_poses])
+    for j in range(1, len(regions)):
+        coverage.update({f"object_{j}_{a}": v for a, v in
+                         pose_coverage(regions[j], [p[j] for p in episodes_poses]).items()})
+    return _summary(spec, mesh, config, outcomes, totals, coverage), rows
+
+
+def _new_totals() -> dict[str, float]:
+    return dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+
+
+class _GraspAdjustments:
+    """Each source segment's grasp turn (``grasp_turn``) and slide axis (``grasp_slide_axis``) onto the new
+    mesh, computed once per segment: they sample both surfaces, and every pose replaying it shares them."""
+
+    def __init__(self, plan: PlanConfig, asset, affording_point: np.ndarray) -> None:
+        self.plan = plan
+        self.affording_point = affording_point
+        self.target_mesh = asset.load_mesh() if (plan.adapt_grasp or plan.slide_grasp) else None
+        self._made: dict[Any, tuple[np.ndarray, np.ndarray]] = {}
+
+    def of(self, key: Any, src: SourceTrajectory) -> tuple[np.ndarray, np.ndarray]:
+        if key not in self._made:
+            aff = self.affording_point
+            adjust = grasp_turn(src.load_mesh(), src.affording_point, self.target_mesh, aff, src.approach()) \
+                if self.plan.adapt_grasp else np.eye(4)
+            slide = grasp_slide_axis(self.target_mesh, aff, src.approach()) if self.plan.slide_grasp \
+                else np.zeros(3)
+            self._made[key] = (adjust, slide)
+        return self._made[key]
+
+
+def _execute(config: GenerationConfig, planner: EpisodePlanner, outcome: EpisodeOutcome, totals: dict[str, float],
+             start_pose: np.ndarray, lead: float, simulate: Callable, plan: Callable) -> tuple[list, Any, Any]:
+    """Run one attempt in the simulator (``simulate()``, an ``Execution``) or plan it only (``plan()``, an
+    ``EpisodePlan``), record its result, timings and how its segments were made in ``outcome`` and
+    ``totals``, and return its segments, the actions sent (or that would be) and what the simulator saw."""
+    if config.simulate:
+        run = simulate()
+        totals["simulation_s"] += run.simulation_s
+        totals["planning_s"] += run.planning_s
+        outcome.timings_s = {"planning_s": run.planning_s, **run.planner_timings, "simulation_s": run.simulation_s}
+        outcome.success = run.success
+        outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
+        outcome.metrics = run.metrics
+        segments, actions, observed = run.segments, run.actions, run.observed
+    else:
+        t0 = time.perf_counter()
+        try:
+            segments = plan().segments
+        except PlanError as failure:
+            outcome.success, outcome.failure_reason, outcome.failure_detail = False, failure.reason, failure.detail
+            segments = []
+        outcome.timings_s = {"planning_s": time.perf_counter() - t0, **planner.timings}
+        totals["planning_s"] += outcome.timings_s["planning_s"]
+        actions = EpisodePlan(segments, start_pose, planner.dt).actions(lead) if segments else None
+        observed = None
+    for key in ("ik_s", "transition_s"):
+        totals[key] += outcome.timings_s.get(key, 0.0)
+    outcome.methods = {s.name: s.method for s in segments if s.name.startswith("transition")}
+    outcome.slowdown = {s.name: round(s.slowdown, 3) for s in segments if s.method == "replay"}
+    outcome.skill_turn_deg = next((s.turn_deg for s in segments if s.name.startswith("skill")), None)
+    return segments, actions, observed
+
+
+def _planned_states(session: GenerationSession, segments: list, start_pose: np.ndarray, dt: float,
+                    outcome: EpisodeOutcome, totals: dict[str, float]) -> tuple[EpisodePlan, np.ndarray, np.ndarray]:
+    """The executed segments as one plan, its joint path and the TCP poses of it (forward kinematics)."""
+    executed = EpisodePlan(segments, start_pose, dt)
+    t0 = time.perf_counter()
+    qpos = executed.qpos()
+    planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
+    totals["fk_s"] += time.perf_counter() - t0
+    outcome.steps = len(qpos)
+    return executed, qpos, planned_ee
+
+
+def _summary(spec: TaskSpec, mesh: str, config: GenerationConfig, outcomes: list[EpisodeOutcome],
+             totals: dict[str, float], coverage: dict[str, float]) -> GenerationSummary:
     failures = dict.fromkeys(FAILURE_REASONS, 0)
     for o in outcomes:
         if o.failure_reason:
             failures[o.failure_reason] += 1
     successes = sum(1 for o in outcomes if (o.success if config.simulate else not o.failure_reason))
-    coverage = pose_coverage(regions[0], [p[0] for p in episodes_poses])
-    for j in range(1, len(regions)):
-        coverage.update({f"object_{j}_{a}": v for a, v in
-                         pose_coverage(regions[j], [p[j] for p in episodes_poses]).items()})
-    summary = GenerationSummary(spec.name, mesh, config.seed, len(outcomes), successes, failures, 0.0, totals,
-                                config.simulate, outcomes, pose_coverage=coverage)
-    return summary, rows
+    return GenerationSummary(spec.name, mesh, config.seed, len(outcomes), successes, failures, 0.0, totals,
+                             config.simulate, outcomes, pose_coverage=coverage)
 
 
 def _segment_objects(segments: list) -> list[int]:

@@ -632,6 +632,18 @@ class EpisodePlanner:
         path = self.planner.screw(up, q, use_env=False)
         return np.zeros((0, 7)) if path is None else np.asarray(path, dtype=float)
 
+    def next_object(self, ep: Episode, others: list[np.ndarray], q_start: np.ndarray | None,
+                    ) -> tuple[Episode, np.ndarray, np.ndarray | None]:
+        """Episode ``ep`` of a several-object trajectory with the other objects' points as obstacles, and,
+        after a previous object (``q_start`` where it was released), the open hand's back-off (``retreat``)
+        and the configuration it ends in (where the next reach starts)."""
+        ep = replace(ep, obstacles=np.vstack(others) if others else None)
+        back = np.zeros((0, 7))
+        if q_start is not None:
+            back = self.retreat(q_start)
+            q_start = self.full_qpos(back[-1], q_start) if len(back) else q_start
+        return ep, back, q_start
+
     def plan_objects(self, episodes: list[Episode], seed: int) -> EpisodePlan:
         """A trajectory of several objects, open loop: each object's transition, grasp, transition and skill
         in turn (named by ``object_segment_name``), the other objects obstacles where they start or, once
@@ -645,11 +657,7 @@ class EpisodePlanner:
         try:
             for k, ep in enumerate(episodes):
                 others = [self.object_points(poses[j]) for j in range(len(episodes)) if j != k]
-                ep = replace(ep, obstacles=np.vstack(others) if others else None)
-                back = np.zeros((0, 7))
-                if start is not None:
-                    back = self.retreat(start)
-                    start = self.full_qpos(back[-1], start) if len(back) else start
+                ep, back, start = self.next_object(ep, others, start)
                 part, q, ep = self.reach_sliding(ep, start)
                 part[0] = prepend(part[0], back)
                 tcp_to_object = invert(self.fk(q)) @ ep.object_pose

@@ -215,27 +215,50 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
         run.run([carry])
         if not run.holding():
             return finish(False, "task", "the object left the gripper during transition_1")
-        if config.closed_loop:
-            measured = run.grip()
-            point = np.r_[episode.function_point, 1.0]
-            if np.linalg.norm((measured @ point)[:3] - (grip @ point)[:3]) > config.regrasp_tolerance_m:
-                try:
-                    fix, arms = planner.correction(episode, turn, q, measured, invert(measured))
-                except PlanError:
-                    fix = None  # the skill as planned at the grasp: a grip error, no worse than open loop
-                if fix is not None:
-                    run.run([fix])
+        arms = _regrip(run, planner, episode, turn, q, grip, arms)
         skill = planner.skill(episode, arms, turn)
         run.run([skill])
-        hold = PlannedSegment("skill", np.repeat(skill.qpos[-1:], 10, axis=0), np.repeat(skill.gripper[-1:], 10),
-                              "settle", 1.0, turn)
-        for _ in range(config.max_extra_settle_steps // 10):  # a released object may still swing: let it settle
-            linear, angular = run.u.speeds()
-            if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
-                break
-            run.run([hold])
+        _settle(run, config, skill, turn)
     except PlanError as failure:
         return finish(False, failure.reason, failure.detail)
+    return _verdict(run, finish)
+
+
+def _regrip(run: _Run, planner: EpisodePlanner, episode: Episode, turn: float, q: np.ndarray, grip: np.ndarray,
+            arms: np.ndarray, i: int = 0, named=lambda segment: segment) -> np.ndarray:
+    """Closed loop, on arrival: where object ``i``'s grip has shifted the function point by more than the
+    tolerance since ``grip``, a short corrective move and the skill's joint path from the grip measured now;
+    otherwise (or open loop, or no correction found) ``arms`` as planned."""
+    config = planner.config
+    if not config.closed_loop:
+        return arms
+    measured = run.grip(i)
+    point = np.r_[episode.function_point, 1.0]
+    if np.linalg.norm((measured @ point)[:3] - (grip @ point)[:3]) <= config.regrasp_tolerance_m:
+        return arms
+    try:
+        fix, fixed_arms = planner.correction(episode, turn, q, measured, invert(measured))
+    except PlanError:
+        return arms  # the skill as planned at the grasp: a grip error, no worse than open loop
+    if fix is None:
+        return fixed_arms
+    run.run([named(fix)])
+    return fixed_arms
+
+
+def _settle(run: _Run, config, skill: PlannedSegment, turn: float, i: int = 0) -> None:
+    """Hold the skill's last pose while released object ``i`` still moves (it may swing), in 10-step holds."""
+    hold = PlannedSegment(skill.name, np.repeat(skill.qpos[-1:], 10, axis=0), np.repeat(skill.gripper[-1:], 10),
+                          "settle", 1.0, turn)
+    for _ in range(config.max_extra_settle_steps // 10):
+        linear, angular = run.u.speeds(i)
+        if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
+            break
+        run.run([hold])
+
+
+def _verdict(run: _Run, finish) -> Execution:
+    """The task's own success check on the scene as the run left it."""
     verdict = run.u.evaluate_state()
     detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
     return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)
@@ -273,7 +296,6 @@ def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], p
 
 def _run_objects(run: _Run, planner: EpisodePlanner, episodes: list[Episode], finish) -> Execution:
     """The body of ``run_objects_episode``: every object in turn, then the task's verdict."""
-    from dataclasses import replace
 
     from affordgen_ops.trajectories.plan import object_segment_name, prepend, rename
 
@@ -288,11 +310,7 @@ def _run_objects(run: _Run, planner: EpisodePlanner, episodes: list[Episode], fi
                 return rename(segment, object_segment_name(segment.name, k, i))
 
             others = [planner.object_points(u.object_matrix(j)) for j in range(len(u.objects)) if j != i]
-            episode = replace(episode, obstacles=np.vstack(others) if others else None)
-            back = np.zeros((0, 7))
-            if q_start is not None:
-                back = planner.retreat(q_start)
-                q_start = planner.full_qpos(back[-1], q_start) if len(back) else q_start
+            episode, back, q_start = planner.next_object(episode, others, q_start)
             segments, q, episode = planner.reach_sliding(episode, q_start)
             segments[0] = prepend(segments[0], back)
             run.run([named(s) for s in segments])
@@ -304,28 +322,11 @@ def _run_objects(run: _Run, planner: EpisodePlanner, episodes: list[Episode], fi
             run.run([named(carry)])
             if not run.holding(i):
                 return finish(False, "task", f"object {i} left the gripper during {named(carry).name}")
-            if config.closed_loop:
-                measured = run.grip(i)
-                point = np.r_[episode.function_point, 1.0]
-                if np.linalg.norm((measured @ point)[:3] - (grip @ point)[:3]) > config.regrasp_tolerance_m:
-                    try:
-                        fix, arms = planner.correction(episode, turn, q, measured, invert(measured))
-                    except PlanError:
-                        fix = None
-                    if fix is not None:
-                        run.run([named(fix)])
+            arms = _regrip(run, planner, episode, turn, q, grip, arms, i, named)
             skill = named(planner.skill(episode, arms, turn))
             run.run([skill])
-            hold = PlannedSegment(skill.name, np.repeat(skill.qpos[-1:], 10, axis=0),
-                                  np.repeat(skill.gripper[-1:], 10), "settle", 1.0, turn)
-            for _ in range(config.max_extra_settle_steps // 10):
-                linear, angular = u.speeds(i)
-                if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
-                    break
-                run.run([hold])
+            _settle(run, config, skill, turn, i)
             q_start = planner.full_qpos(skill.qpos[-1], planner.rest_qpos)
     except PlanError as failure:
         return finish(False, failure.reason, failure.detail)
-    verdict = u.evaluate_state()
-    detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
-    return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)
+    return _verdict(run, finish)
