@@ -36,7 +36,9 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 import trimesh
+from scipy.spatial.distance import cdist
 
+from affordgen_ops.anchor_fit import AnchorMatches, fuse, local_affine, match_anchors, vote_covariance
 from affordgen_ops.conventions import category_alignment_4x4
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.features import FeatureBackend, FeatureMaps, cache_dir, make_backend
@@ -59,6 +61,13 @@ CACHE_VERSION = 1
 #: A transferred keypoint with at least this confidence counts as confident (the benchmark's
 #: "confidently wrong" rate counts those more than 10% of the diagonal off).
 HIGH_CONFIDENCE = 0.5
+#: Categories whose in-category transfers end with the anchors' fit (``placement="anchors"``), chosen by
+#: measurement (docs/correspondence.md): a knife's blade_mid and handle_center lie along parts that look the
+#: same all along, and the fit beats the vote on every knife keypoint. Elsewhere, and across categories, the
+#: vote is better (one mug's handle is no affine image of another's), so it stays.
+ANCHOR_PLACEMENT: frozenset[str] = frozenset({"knife"})
+#: The vote's uncertainty never goes below this (fraction of the target's diagonal) when it meets the fit.
+VOTE_FLOOR = 0.005
 
 #: Candidate symmetry flips of the canonical frame (about its origin, which the footprint is centred on).
 FLIPS: dict[str, np.ndarray] = {
@@ -171,6 +180,18 @@ class CorrespondenceConfig:
     #: coarse vote on teapots (docs/correspondence.md), so off by default.
     zoom_views: int = 0
     zoom_fraction: float = 0.4
+    #: The last step: "vote" keeps the estimate above; "anchors" fuses it with where the local affine map of
+    #: matched surface anchors around the keypoint carries it (``affordgen_ops.anchor_fit``), each weighted by
+    #: its uncertainty, so along a part whose features are the same everywhere (a blade's length) the anchors
+    #: decide. None: the category's default (``config_for``, ``ANCHOR_PLACEMENT``), "vote" when none is known.
+    placement: str | None = None
+    anchor_points: int = 1600  #: source surface points matched as anchors
+    anchor_radius: float = 0.35  #: locality of the anchors' fit, in source bounding-sphere radii
+    anchor_sigma: float = 0.01  #: the fit's assumed error, fraction of the target's diagonal
+    #: An anchor's weight is also (1 - its best similarity, on the source itself, to points farther than this
+    #: fraction of the diagonal) ** ``anchor_distinct_power``: the heel and tip count, the blade's flat barely.
+    anchor_distinct_radius: float = 0.05
+    anchor_distinct_power: float = 2.0
     seed: int = 0
 
     def rig(self) -> ViewRig:
@@ -192,6 +213,7 @@ class KeypointVotes:
     candidate: np.ndarray  #: (k, 3) the vote's position for the keypoint (target point + offset)
     similarity: np.ndarray  #: (k,) cosine similarity of the match
     used: np.ndarray  #: (k,) bool, kept by the aggregation
+    source_index: np.ndarray | None = None  #: (k,) which of the voting source points the row is
 
     def to_json(self) -> dict[str, list]:
         return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
@@ -326,6 +348,8 @@ class PreparedSource:
     icp_observable: dict[tuple, bool] = field(default_factory=dict)
     #: zoomed views around each keypoint, made on first use: (keypoint, flip, zoom_views, zoom_fraction) -> views
     zoomed: dict[tuple, PreparedViews | None] = field(default_factory=dict)
+    #: the anchors under a flip and how distinctive each is (``_source_anchors``), made on first use
+    anchors: dict[tuple, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
 _SOURCE_CACHE: dict[tuple, PreparedSource] = {}
@@ -431,15 +455,28 @@ def config_for(source_category: str | None, target_category: str | None,
                base: CorrespondenceConfig | None = None) -> CorrespondenceConfig:
     """The config for a pair of categories: the pair's alignment (``alignment_name``) when a task relates them;
     a pair without one tries every axis rotation and keeps the one whose keypoint matches look most alike."""
-    base = base or CorrespondenceConfig()
+    base = config_for_aligned(source_category, target_category, base)
     if not source_category or not target_category or source_category == target_category:
         return base
-    base = base.replace(vote_prior_sigma=None)
     alignment = alignment_name(source_category, target_category)
     if alignment is not None:
         return base.replace(alignment=alignment)
     if base.flips == "symmetry":
         return base.replace(flips="rotations", flip_score="similarity")
+    return base
+
+
+def config_for_aligned(source_category: str | None, target_category: str | None,
+                       base: CorrespondenceConfig | None = None) -> CorrespondenceConfig:
+    """The config for a pair whose source is already in the target category's frame (a ``TaskSource``):
+    the pair's placement (``ANCHOR_PLACEMENT``) and, across categories, no canonical-position vote prior,
+    which holds only where proportions agree (docs/correspondence.md)."""
+    base = base or CorrespondenceConfig()
+    if base.placement is None:
+        anchored = source_category == target_category and source_category in ANCHOR_PLACEMENT
+        base = base.replace(placement="anchors" if anchored else "vote")
+    if source_category and target_category and source_category != target_category:
+        base = base.replace(vote_prior_sigma=None)
     return base
 
 
@@ -469,7 +506,7 @@ def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, 
     grid = config.match_grid
     cell = config.image_size / grid
     scale = target.radius / source.radius
-    rows: dict[str, list] = {k: [] for k in ("view", "sp", "spx", "tpx", "tp", "cand", "sim")}
+    rows: dict[str, list] = {k: [] for k in ("view", "sp", "spx", "tpx", "tp", "cand", "sim", "idx")}
     for i, view in enumerate(source.views):
         seen = visible(neighbours, view, config.visibility_tolerance * source.diagonal)
         if not seen.any():
@@ -489,6 +526,7 @@ def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, 
         tpts = target.cell_points[i, r, c]
         offset = (keypoint - pts) * scale if config.offset_correction else np.zeros_like(pts)
         rows["view"].append(np.full(len(pts), i))
+        rows["idx"].append(np.flatnonzero(seen))
         rows["sp"].append(pts)
         rows["spx"].append(uv)
         rows["tpx"].append(np.stack([target.cell_pixels[c], target.cell_pixels[r]], axis=1))
@@ -498,11 +536,11 @@ def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, 
     if not rows["view"]:
         empty3 = np.zeros((0, 3))
         return KeypointVotes(np.zeros(0, int), empty3, np.zeros((0, 2)), np.zeros((0, 2)), empty3, empty3,
-                             np.zeros(0), np.zeros(0, bool))
+                             np.zeros(0), np.zeros(0, bool), np.zeros(0, int))
     cat = {k: np.concatenate(v) for k, v in rows.items()}
     return KeypointVotes(view=cat["view"], source_point=cat["sp"], source_pixel=cat["spx"], target_pixel=cat["tpx"],
                          target_point=cat["tp"], candidate=cat["cand"], similarity=cat["sim"],
-                         used=np.ones(len(cat["sim"]), bool))
+                         used=np.ones(len(cat["sim"]), bool), source_index=cat["idx"])
 
 
 def _zoom_directions(flipped: PreparedViews, neighbours: np.ndarray, config: CorrespondenceConfig) -> np.ndarray:
@@ -658,6 +696,63 @@ def _icp_observable(source: PreparedSource, name: str, config: CorrespondenceCon
     return source.icp_observable[key]
 
 
+def _distinctiveness(flipped: PreparedViews, points: np.ndarray, config: CorrespondenceConfig) -> np.ndarray:
+    """Per point, averaged over the views that see it: 1 - its best feature similarity to the source's own
+    pixels farther than ``anchor_distinct_radius`` of the diagonal from it (0 for a point no view sees)."""
+    grid = config.match_grid
+    cell = config.image_size / grid
+    total, seen_in = np.zeros(len(points)), np.zeros(len(points))
+    for i, view in enumerate(flipped.views):
+        index = np.flatnonzero(visible(points, view, config.visibility_tolerance * flipped.diagonal))
+        foreground = np.flatnonzero(flipped.cell_mask[i].ravel())
+        if len(index) == 0 or len(foreground) == 0:
+            continue
+        uv, _ = project(points[index], view.camera)
+        cells = np.clip(np.floor(uv / cell).astype(int), 0, grid - 1)
+        own = flipped.features[i, cells[:, 1], cells[:, 0]]
+        others = flipped.features[i].reshape(grid * grid, -1)[foreground]
+        where = flipped.cell_points[i].reshape(-1, 3)[foreground]
+        far = cdist(points[index], where) > config.anchor_distinct_radius * flipped.diagonal
+        best_far = np.where(far, own @ others.T, -1.0).max(1)
+        total[index] += 1.0 - best_far
+        seen_in[index] += 1
+    return np.where(seen_in > 0, total / np.maximum(seen_in, 1), 0.0)
+
+
+def _source_anchors(source: PreparedSource, flip: str, matrix: np.ndarray,
+                    config: CorrespondenceConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The anchors (a seeded subset of the source's even surface sample) under ``flip`` and their weights from
+    the source alone (distinctiveness ** power); made once per source, flip and setting."""
+    key = (flip, config.anchor_points, config.anchor_distinct_radius, config.anchor_distinct_power, config.seed)
+    if key not in source.anchors:
+        rng = np.random.default_rng(config.seed)
+        count = min(config.anchor_points, len(source.samples))
+        points = transform_points(matrix, source.samples[rng.choice(len(source.samples), count, replace=False)])
+        distinct = _distinctiveness(source.flipped[flip], points, config)
+        source.anchors[key] = (points, np.clip(distinct, 0.0, None) ** config.anchor_distinct_power)
+    return source.anchors[key]
+
+
+def _anchor_matches(source: PreparedSource, flip: str, matrix: np.ndarray, target: PreparedViews,
+                    config: CorrespondenceConfig) -> AnchorMatches:
+    """The source's anchors matched onto the target under ``flip``, weighted by how distinctive they are."""
+    points, weights = _source_anchors(source, flip, matrix, config)
+    votes = _votes(source.flipped[flip], points, points.mean(0), target, config)
+    return match_anchors(points, votes.source_index, votes.target_point, votes.similarity, weights)
+
+
+def _anchored(anchors: AnchorMatches, votes: KeypointVotes, estimate: np.ndarray, keypoint: np.ndarray,
+              source: PreparedViews, target: PreparedViews, config: CorrespondenceConfig) -> np.ndarray:
+    """``estimate`` fused with the anchors' local affine fit at ``keypoint`` (flipped source frame)."""
+    try:
+        fit = local_affine(anchors, keypoint, config.anchor_radius * source.radius, target.radius / source.radius)
+    except ValueError:  # no anchor near the keypoint matched in two views: the vote is all there is
+        return estimate
+    used = votes.used if votes.used.any() else np.ones(len(votes.similarity), bool)
+    spread = vote_covariance(votes.candidate[used], votes.similarity[used])
+    return fuse(estimate, spread, fit, config.anchor_sigma * target.diagonal, VOTE_FLOOR * target.diagonal)
+
+
 def _confidence(votes: KeypointVotes, estimate: np.ndarray, diagonal: float) -> float:
     """Mean similarity of the votes times the share of vote weight within 5% of the diagonal of the answer.
 
@@ -750,6 +845,9 @@ def transfer_keypoints(
     raw_from_canonical = None if target_raw_to_canonical is None else np.linalg.inv(target_raw_to_canonical)
     if config.refine not in ("none", "icp"):
         raise AffordGenError(f"unknown refine {config.refine!r} (none or icp)")
+    placement = config.placement or "vote"
+    if placement not in ("vote", "anchors"):
+        raise AffordGenError(f"unknown placement {placement!r} (vote or anchors)")
     target_samples = None
     best_matrix = _candidate(config, best)
     if config.refine == "icp":
@@ -764,16 +862,19 @@ def transfer_keypoints(
             prior = _prior(votes, source.flipped[best], target, config.vote_prior_sigma)
         coarse[name] = _aggregate(votes, target.diagonal, config, prior)
     zoomed = _zoom(source, best, best_matrix, coarse, target_mesh, target, config, backend) if config.zoom_views else {}
+    anchors = _anchor_matches(source, best, best_matrix, target, config) if placement == "anchors" else None
     keypoints: dict[str, TransferredKeypoint] = {}
     for name, votes in per_flip[best].items():
         confidence = _confidence(votes, coarse[name], target.diagonal)
         voted, zoom_votes = zoomed.get(name, (coarse[name], None))
         estimate = voted
+        flipped_view = source.flipped[best]
+        keypoint = transform_points(best_matrix, source.keypoints[name][None])[0]
         if target_samples is not None and _icp_observable(source, name, config):
-            flipped_view = source.flipped[best]
-            estimate = _refine_icp(best_samples, transform_points(best_matrix, source.keypoints[name][None])[0],
-                                   voted, np.asarray(target_samples), target.radius / flipped_view.radius,
-                                   flipped_view.diagonal, config)
+            estimate = _refine_icp(best_samples, keypoint, voted, np.asarray(target_samples),
+                                   target.radius / flipped_view.radius, flipped_view.diagonal, config)
+        if anchors is not None:
+            estimate = _anchored(anchors, votes, estimate, keypoint, flipped_view, target, config)
         raw = None if raw_from_canonical is None else transform_points(raw_from_canonical, estimate[None])[0]
         keypoints[name] = TransferredKeypoint(name=name, canonical=estimate, voted=voted, raw=raw,
                                               confidence=confidence, votes=votes, zoom_votes=zoom_votes)

@@ -14,7 +14,12 @@ import dagster as dg
 
 from affordgen_ops.canonical_store import read_canonical
 from affordgen_ops.conventions import TASKS, TaskSpec
-from affordgen_ops.correspondence import CorrespondenceConfig, correspondence_png, transfer_keypoints
+from affordgen_ops.correspondence import (
+    CorrespondenceConfig,
+    config_for_aligned,
+    correspondence_png,
+    transfer_keypoints,
+)
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.previews import render_views_png
 from affordgen_ops.storage import atomic_directory
@@ -98,10 +103,13 @@ class CorrespondenceRunConfig(dg.Config):
     n_views: int = CorrespondenceConfig.n_views
     m_neighbours: int = CorrespondenceConfig.m_neighbours
     image_size: int = CorrespondenceConfig.image_size
+    #: "vote" or "anchors"; unset: the category's (``correspondence.ANCHOR_PLACEMENT``)
+    placement: str | None = CorrespondenceConfig.placement
 
     def to_library(self) -> CorrespondenceConfig:
         return CorrespondenceConfig(backend=self.backend, layer=self.layer, n_views=self.n_views,
-                                    m_neighbours=self.m_neighbours, image_size=self.image_size)
+                                    m_neighbours=self.m_neighbours, image_size=self.image_size,
+                                    placement=self.placement)
 
 
 #: Camera elevations used when a keypoint lies where the default rig cannot see it (a shoe's sole).
@@ -128,7 +136,7 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
         key=[task.key_prefix, CORRESPONDENCE_STAGE],
         partitions_def=mesh_partitions(task.category),
         group_name=task.key_prefix,
-        code_version="2",
+        code_version="3",
         deps=[
             dg.AssetDep(canonical_asset_key(task.category)),
             dg.AssetDep(SOURCE_STAGE, partition_mapping=dg.SpecificPartitionsPartitionMapping([task.name])),
@@ -144,12 +152,8 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
             source = read_task_source(storage.stage_dir(SOURCE_STAGE, task.name))
             target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
             target_mesh = target.load_mesh()
-            library_config = config.to_library()
-            if task.source_category != task.category:
-                # the source arrives already turned into the target's frame (TaskSource.alignment); what
-                # config_for does besides, across categories, is to drop the canonical-position vote prior,
-                # which holds only where proportions agree (docs/correspondence.md)
-                library_config = library_config.replace(vote_prior_sigma=None)
+            # the source arrives already turned into the target's frame (TaskSource.alignment)
+            library_config = config_for_aligned(task.source_category, task.category, config.to_library())
             result = _transfer_with_views_from_below(
                 context, source.load_mesh(), source.keypoints_for_target(), target_mesh, library_config,
                 target.raw_to_canonical,

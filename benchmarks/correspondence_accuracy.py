@@ -348,6 +348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="first target seed (default 1; e.g. 31 for targets no default was tuned on)")
     parser.add_argument("--source", choices=["designated", "generated"], default="designated",
                         help="designated: the bundled source the pipeline transfers from; generated: seed 0")
+    parser.add_argument("--placement", choices=["vote", "anchors"],
+                        help="the final step for every task (default: each pair's, correspondence.config_for)")
     parser.add_argument("--sweep", action="store_true", help="the parameter sweep instead of the tables")
     parser.add_argument("--flip-test", action="store_true", help="recovery of deliberately flipped targets")
     parser.add_argument("--only", nargs="+", help="sweep: run only the variants whose label contains one of these")
@@ -366,13 +368,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         task_list = [t for t in tasks() if not args.tasks or t.name in args.tasks]
         for poses in args.poses:
             for backend in args.backends:
-                config = corr.CorrespondenceConfig(backend=backend, weights=args.weights)
+                config = corr.CorrespondenceConfig(backend=backend, weights=args.weights, placement=args.placement)
                 rows, times = run(config, task_list, args.targets, poses, first_seed=args.first_seed,
                                   source=args.source)
                 mean_med, worst, wrong = summary(rows)
                 seeds = f", target seeds from {args.first_seed}" if args.first_seed != 1 else ""
                 source = ("designated bundled sources" if args.source == "designated" else "generated seed-0 sources")
-                out.append(table(rows, f"backend {backend}, {poses} canonical poses, {source}{seeds}"))
+                placement = f", placement {args.placement} everywhere" if args.placement else ""
+                out.append(table(rows, f"backend {backend}, {poses} canonical poses, {source}{seeds}{placement}"))
                 out.append("")
                 out.append(f"Mean of medians {pct(mean_med)} %, worst median {pct(worst)} %, confidently wrong "
                            f"{pct(wrong)} %; time per target (render + features + match, source prepared once): "

@@ -175,8 +175,26 @@ def test_alignment_comes_from_the_tasks() -> None:
     assert category_alignment("shoe", "teapot") is None
     cross = config_for("mug", "handbag")
     assert cross.alignment == "rot_+z+y-x" and cross.vote_prior_sigma is None  # proportions differ across
-    assert config_for("mug", "mug") == CorrespondenceConfig()
+    assert config_for("mug", "mug") == CorrespondenceConfig(placement="vote")
+    assert config_for("knife", "knife").placement == "anchors"  # ANCHOR_PLACEMENT, by measurement
+    assert config_for("knife", "saw").placement == "vote"  # across categories the vote is better
+    assert config_for("knife", "knife", CorrespondenceConfig(placement="vote")).placement == "vote"  # asked for
     assert config_for("shoe", "teapot").flips == "rotations"  # no task relates them: search every axis turn
+
+
+def test_knife_keypoints_placed_with_the_anchors() -> None:
+    """Knife to knife ends with the anchors' fit: every point lands near the truth, and blade_mid, whose votes
+    scatter along the blade, is moved off the plain vote."""
+    source, target = generate("knife", 0), generate("knife", 2)
+    config = config_for("knife", "knife", FAST)
+    result = transfer_keypoints(source.mesh, source.keypoints, target.mesh, config)
+    diagonal = float(np.linalg.norm(target.mesh.extents))
+    for name, truth in target.keypoints.items():
+        error = np.linalg.norm(result.keypoints[name].canonical - truth) / diagonal
+        assert error < 0.06, f"{name}: {error:.3f} of the diagonal"
+    blade = result.keypoints["blade_mid"]
+    assert np.linalg.norm(blade.canonical - blade.voted) > 1e-4
+    assert result.to_json()["config"]["placement"] == "anchors"
 
 
 def test_icp_is_used_only_where_a_patch_cannot_slide() -> None:

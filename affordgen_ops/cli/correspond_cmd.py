@@ -51,6 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"rendered image side, a multiple of 14 (default {defaults.image_size})")
     parser.add_argument("--neighbours", type=int, default=defaults.m_neighbours,
                         help=f"source surface points that vote per keypoint (default {defaults.m_neighbours})")
+    parser.add_argument("--placement", choices=("vote", "anchors"),
+                        help="final step: the feature vote, or the vote fused with the matched anchors' local fit "
+                        "(default: the category's, anchors for knives)")
     parser.add_argument("--no-flips", action="store_true", help="trust the canonical poses: try no symmetry flips")
     parser.add_argument("--votes", action="store_true", help="include the per-view votes in the JSON")
     parser.add_argument("--png", type=Path, help="also write a picture of source and target with keypoints")
@@ -95,7 +98,7 @@ def run_correspond(args: argparse.Namespace) -> int:
         raise MeshInputError(args.source_keypoints, f"unknown category {source_category!r}")
     config = config_for(source_category, args.category, CorrespondenceConfig(
         backend=args.backend, weights=str(args.weights) if args.weights else None, layer=args.layer,
-        n_views=args.views, image_size=args.image_size, m_neighbours=args.neighbours,
+        n_views=args.views, image_size=args.image_size, m_neighbours=args.neighbours, placement=args.placement,
         **({"flips": ("identity",)} if args.no_flips else {}),
     ))
     if config.n_views < 1 or config.m_neighbours < 1:

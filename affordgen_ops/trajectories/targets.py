@@ -109,18 +109,14 @@ def transferred_keypoints(task: str, source_dir: Path, target_mesh: trimesh.Trim
 
     Returns name -> {"canonical": [x, y, z], "confidence": c}, under the target category's names.
     """
-    from affordgen_ops.correspondence import CorrespondenceConfig, transfer_keypoints
+    from affordgen_ops.correspondence import config_for_aligned, transfer_keypoints
     from affordgen_ops.task_source import read_task_source
 
     source = read_task_source(Path(source_dir))
     spec = TASKS[task]
-    config = CorrespondenceConfig()
-    if spec.source_category != spec.category:
-        # as the keypoint_correspondences asset does: the source arrives already turned into the target's
-        # frame (TaskSource.alignment), and the canonical-position vote prior holds only where proportions
-        # agree, so across categories it is dropped -- the command line and the benchmark transfer exactly
-        # as the pipeline does
-        config = config.replace(vote_prior_sigma=None)
+    # as the keypoint_correspondences asset does: the source arrives already turned into the target's frame
+    # (TaskSource.alignment), so the command line and the benchmark transfer exactly as the pipeline does
+    config = config_for_aligned(spec.source_category, spec.category)
     try:
         result = transfer_keypoints(source.load_mesh(), source.keypoints_for_target(), target_mesh,
                                     config, target_raw_to_canonical=raw_to_canonical)

@@ -1,0 +1,71 @@
+"""The anchors' local affine fit and its fusion with the vote, on synthetic cases with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affordgen_ops.anchor_fit import AnchorMatches, fuse, local_affine, match_anchors, vote_covariance
+
+
+def _bar(n: int = 400, seed: int = 0) -> np.ndarray:
+    """Points on a long thin bar along x (a blade and handle in one), 0.3 x 0.04 x 0.01."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform([-0.15, -0.02, -0.005], [0.15, 0.02, 0.005], size=(n, 3))
+
+
+def test_a_per_axis_affine_map_is_recovered_exactly() -> None:
+    source = _bar()
+    scale, shift = np.array([1.3, 0.8, 1.1]), np.array([0.01, -0.02, 0.003])
+    matches = AnchorMatches(source, source * scale + shift, np.ones(len(source)))
+    point = np.array([0.05, 0.004, 0.0])
+    np.testing.assert_allclose(local_affine(matches, point, radius=0.1, scale=1.0, ridge=0.0),
+                               point * scale + shift, atol=1e-9)
+
+
+def test_the_fit_is_local() -> None:
+    """Handle (x < 0) kept, blade (x > 0) stretched by half: a point mid-blade follows the blade's stretch."""
+    source = _bar()
+    target = source.copy()
+    target[source[:, 0] > 0, 0] *= 1.5
+    matches = AnchorMatches(source, target, np.ones(len(source)))
+    point = np.array([0.075, 0.0, 0.0])  # truth: 0.1125
+    local = local_affine(matches, point, radius=0.04, scale=1.0)
+    whole = local_affine(matches, point, radius=10.0, scale=1.0)
+    assert abs(local[0] - 0.1125) < 0.004
+    assert abs(local[0] - 0.1125) < 0.5 * abs(whole[0] - 0.1125)
+
+
+def test_a_thin_axis_keeps_the_overall_scale() -> None:
+    """Anchors that all lie in one plane say nothing about the scale across it; the ridge supplies it."""
+    source = _bar()
+    source[:, 2] = 0.0
+    matches = AnchorMatches(source, 2.0 * source, np.ones(len(source)))
+    out = local_affine(matches, np.array([0.0, 0.0, 0.01]), radius=0.1, scale=2.0)
+    assert out[2] == pytest.approx(0.02)
+
+
+def test_unseen_or_single_view_anchors_carry_no_weight() -> None:
+    """One target point per anchor (similarity-weighted); weight = mean similarity x distinctiveness."""
+    source = _bar(4)
+    index = np.array([0, 0, 1, 2, 2, 2])
+    target_points = np.array([[1.0, 0, 0], [3.0, 0, 0], [5.0, 0, 0], [1.0, 1, 1], [1.0, 1, 1], [1.0, 1, 1]])
+    similarity = np.array([0.5, 0.5, 0.9, 0.6, 0.6, 0.6])
+    matches = match_anchors(source, index, target_points, similarity)
+    np.testing.assert_allclose(matches.target[0], [2.0, 0, 0])
+    np.testing.assert_allclose(matches.weight, [0.5, 0.0, 0.6, 0.0])
+    distinct = match_anchors(source, index, target_points, similarity, distinctiveness=np.array([0.2, 1, 0.5, 1]))
+    np.testing.assert_allclose(distinct.weight, [0.1, 0.0, 0.3, 0.0])
+    with pytest.raises(ValueError):
+        local_affine(AnchorMatches(source, source, np.zeros(4)), source[0], radius=0.1, scale=1.0)
+
+
+def test_fusion_keeps_the_vote_where_it_is_sharp() -> None:
+    """Votes scattered along x and tight across: x comes from the fit, y and z from the vote."""
+    rng = np.random.default_rng(1)
+    candidates = np.column_stack([rng.normal(0, 0.05, 200), rng.normal(0, 0.0005, 200), rng.normal(0, 0.0005, 200)])
+    spread = vote_covariance(candidates, np.ones(200))
+    vote, fit = np.array([0.03, 0.0, 0.0]), np.array([0.0, 0.01, 0.01])
+    fused = fuse(vote, spread, fit, fit_sigma=0.005, floor_sigma=0.0005)
+    assert abs(fused[0]) < 0.003
+    assert abs(fused[1]) < 0.002 and abs(fused[2]) < 0.002
