@@ -500,25 +500,37 @@ def backend_for(config: CorrespondenceConfig) -> FeatureBackend:
 # --------------------------------------------------------------------------------------------
 
 
+def _seen_features(views: PreparedViews, i: int, points: np.ndarray,
+                   config: CorrespondenceConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which of ``points`` view ``i`` sees (their indices), where they project (u, v) and the features there."""
+    index = np.flatnonzero(visible(points, views.views[i], config.visibility_tolerance * views.diagonal))
+    if len(index) == 0:
+        return index, np.zeros((0, 2)), np.zeros((0, views.features.shape[-1]))
+    uv, _ = project(points[index], views.views[i].camera)
+    cells = np.clip(np.floor(uv / (config.image_size / config.match_grid)).astype(int), 0, config.match_grid - 1)
+    return index, uv, views.features[i, cells[:, 1], cells[:, 0]]
+
+
+def _foreground(views: PreparedViews, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """View ``i``'s cells that hit the mesh: flat indices into the match grid, and their features."""
+    flat = np.flatnonzero(views.cell_mask[i].ravel())
+    return flat, views.features[i].reshape(-1, views.features.shape[-1])[flat]
+
+
 def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, target: PreparedViews,
            config: CorrespondenceConfig) -> KeypointVotes:
     """Every (view, visible neighbour) of one keypoint matched to its best target pixel in the same view."""
     grid = config.match_grid
-    cell = config.image_size / grid
     scale = target.radius / source.radius
     rows: dict[str, list] = {k: [] for k in ("view", "sp", "spx", "tpx", "tp", "cand", "sim", "idx")}
-    for i, view in enumerate(source.views):
-        seen = visible(neighbours, view, config.visibility_tolerance * source.diagonal)
-        if not seen.any():
+    for i in range(len(source.views)):
+        seen, uv, src_feats = _seen_features(source, i, neighbours, config)
+        if len(seen) == 0:
             continue
         pts = neighbours[seen]
-        uv, _ = project(pts, view.camera)
-        cells = np.clip(np.floor(uv / cell).astype(int), 0, grid - 1)
-        src_feats = source.features[i, cells[:, 1], cells[:, 0]]  # (k, C)
-        fg = np.flatnonzero(target.cell_mask[i].ravel())
+        fg, tgt_feats = _foreground(target, i)
         if len(fg) == 0:
             continue
-        tgt_feats = target.features[i].reshape(grid * grid, -1)[fg]
         sims = src_feats @ tgt_feats.T
         best = np.argmax(sims, axis=1)
         flat = fg[best]
@@ -526,7 +538,7 @@ def _votes(source: PreparedViews, neighbours: np.ndarray, keypoint: np.ndarray, 
         tpts = target.cell_points[i, r, c]
         offset = (keypoint - pts) * scale if config.offset_correction else np.zeros_like(pts)
         rows["view"].append(np.full(len(pts), i))
-        rows["idx"].append(np.flatnonzero(seen))
+        rows["idx"].append(seen)
         rows["sp"].append(pts)
         rows["spx"].append(uv)
         rows["tpx"].append(np.stack([target.cell_pixels[c], target.cell_pixels[r]], axis=1))
@@ -699,18 +711,12 @@ def _icp_observable(source: PreparedSource, name: str, config: CorrespondenceCon
 def _distinctiveness(flipped: PreparedViews, points: np.ndarray, config: CorrespondenceConfig) -> np.ndarray:
     """Per point, averaged over the views that see it: 1 - its best feature similarity to the source's own
     pixels farther than ``anchor_distinct_radius`` of the diagonal from it (0 for a point no view sees)."""
-    grid = config.match_grid
-    cell = config.image_size / grid
     total, seen_in = np.zeros(len(points)), np.zeros(len(points))
-    for i, view in enumerate(flipped.views):
-        index = np.flatnonzero(visible(points, view, config.visibility_tolerance * flipped.diagonal))
-        foreground = np.flatnonzero(flipped.cell_mask[i].ravel())
+    for i in range(len(flipped.views)):
+        index, _, own = _seen_features(flipped, i, points, config)
+        foreground, others = _foreground(flipped, i)
         if len(index) == 0 or len(foreground) == 0:
             continue
-        uv, _ = project(points[index], view.camera)
-        cells = np.clip(np.floor(uv / cell).astype(int), 0, grid - 1)
-        own = flipped.features[i, cells[:, 1], cells[:, 0]]
-        others = flipped.features[i].reshape(grid * grid, -1)[foreground]
         where = flipped.cell_points[i].reshape(-1, 3)[foreground]
         far = cdist(points[index], where) > config.anchor_distinct_radius * flipped.diagonal
         best_far = np.where(far, own @ others.T, -1.0).max(1)

@@ -330,43 +330,36 @@ def generate_for_mesh(
 
 def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray], mesh: str,
               config: GenerationConfig, progress) -> tuple[GenerationSummary, list]:
-    from affordgen_ops.trajectories.simcheck import drive_lag_s, run_episode
+    from affordgen_ops.trajectories.simcheck import run_episode
     from affordgen_ops.trajectories.store import EpisodeRows
 
     u = session.env.unwrapped
-    planner = session.episode_planner(config.plan)
+    run = _MeshRun.start(session, spec, asset, planned, config)
+    planner, lead = run.planner, run.lead
     region = u._object_regions()[0]
     poses = sample_poses(region, config.poses, config.seed, mesh)
     goal = u.goal_matrix() @ goal_reference(spec.name)
-    lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
-    aff = planned[spec.affording_point]
-    fun = planned[spec.function_point]
-    totals = _new_totals()
-    outcomes: list[EpisodeOutcome] = []
-    rows: list[EpisodeRows] = []
-    adjustments = _GraspAdjustments(config.plan, asset, aff)
     for i, pose in enumerate(poses):
         ep_seed = episode_seed(config.seed, mesh, i)
         k = i % len(session.sources)
         src = session.sources[k]
-        adjust, slide = adjustments.of(k, src)
+        adjust, slide = run.adjustments.of(k, src)
         outcome = EpisodeOutcome(i, ep_seed, pose, src.path.name, None, "", "")
         outcome.grasp_turn_deg = _turn_deg(adjust)
-        episode = Episode(src, aff, fun, pose.matrix(0.0), goal, adjust, slide)
+        episode = Episode(src, run.affording_point, run.function_point, pose.matrix(0.0), goal, adjust, slide)
         segments, actions, observed = _execute(
-            config, planner, outcome, totals, pose.matrix(0.0), lead,
+            config, planner, outcome, run.totals, pose.matrix(0.0), lead,
             simulate=partial(run_episode, session.env, planner, episode, pose, ep_seed, lead),
             plan=partial(planner.plan, episode, ep_seed))
+        row = None
         if segments:
             executed, qpos, planned_ee = _planned_states(session, segments, pose.matrix(0.0), planner.dt, outcome,
-                                                         totals)
-            rows.append(EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
-                                    executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
-                                    outcome.success, outcome.failure_reason, outcome.failure_detail))
-        outcomes.append(outcome)
-        if progress:
-            progress(i, len(poses), outcome)
-    return _summary(spec, mesh, config, outcomes, totals, pose_coverage(region, poses)), rows
+                                                         run.totals)
+            row = EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
+                              executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
+                              outcome.success, outcome.failure_reason, outcome.failure_detail)
+        run.record(outcome, row, len(poses), progress)
+    return _summary(spec, mesh, config, run.outcomes, run.totals, pose_coverage(region, poses)), run.rows
 
 
 def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray],
@@ -378,58 +371,82 @@ def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned
     the goal's place for it (``goal_reference(task, i)``), the grasp's turn and slide axis of its segment --
     so the single-object replay, IK, transitions and closed-loop grip apply to it unchanged.
     """
-    from affordgen_ops.trajectories.simcheck import drive_lag_s, run_objects_episode
+    from affordgen_ops.trajectories.simcheck import run_objects_episode
     from affordgen_ops.trajectories.store import EpisodeRows
 
     u = session.env.unwrapped
-    planner = session.episode_planner(config.plan)
+    run = _MeshRun.start(session, spec, asset, planned, config)
+    planner, lead = run.planner, run.lead
     regions = u._object_regions()
     episodes_poses = sample_object_poses(regions, config.poses, config.seed, mesh, u.poses_apart)
     goal_world = u.goal_matrix()
     goals = [goal_world @ goal_reference(spec.name, i) for i in range(session.num_objects)]
-    lead = drive_lag_s(session.env) if config.plan.track_lead else 0.0
-    aff = planned[spec.affording_point]
-    fun = planned[spec.function_point]
-    totals = _new_totals()
-    outcomes: list[EpisodeOutcome] = []
-    rows: list[EpisodeRows] = []
-    adjustments = _GraspAdjustments(config.plan, asset, aff)
     for e, poses in enumerate(episodes_poses):
         ep_seed = episode_seed(config.seed, mesh, e)
         k = e % len(session.object_sources)
         parts = session.object_sources[k]
         episodes = []
         for n, src in enumerate(parts):
-            adjust, slide = adjustments.of((k, n), src)
+            adjust, slide = run.adjustments.of((k, n), src)
             i = src.object_index
-            episodes.append(Episode(src, aff, fun, poses[i].matrix(0.0), goals[i], adjust, slide))
+            episodes.append(Episode(src, run.affording_point, run.function_point, poses[i].matrix(0.0), goals[i],
+                                    adjust, slide))
         outcome = EpisodeOutcome(e, ep_seed, poses[0], parts[0].path.name, None, "", "", object_poses=list(poses))
         outcome.grasp_turn_deg = _turn_deg(episodes[0].grasp_adjust)
         segments, actions, observed = _execute(
-            config, planner, outcome, totals, poses[0].matrix(0.0), lead,
+            config, planner, outcome, run.totals, poses[0].matrix(0.0), lead,
             simulate=partial(run_objects_episode, session.env, planner, episodes, poses, ep_seed, lead),
             plan=partial(planner.plan_objects, episodes, ep_seed))
+        row = None
         if segments:
             executed, qpos, planned_ee = _planned_states(session, segments, poses[0].matrix(0.0), planner.dt,
-                                                         outcome, totals)
+                                                         outcome, run.totals)
             index = np.concatenate([np.full(len(s.qpos), i, np.int8)
                                     for s, i in zip(segments, _segment_objects(segments), strict=True)])
-            rows.append(EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
-                                    executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
-                                    outcome.success, outcome.failure_reason, outcome.failure_detail, index,
-                                    [(p.x, p.y, p.yaw_deg) for p in poses[1:]]))
-        outcomes.append(outcome)
-        if progress:
-            progress(e, len(episodes_poses), outcome)
+            row = EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
+                              executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
+                              outcome.success, outcome.failure_reason, outcome.failure_detail, index,
+                              [(p.x, p.y, p.yaw_deg) for p in poses[1:]])
+        run.record(outcome, row, len(episodes_poses), progress)
     coverage = pose_coverage(regions[0], [p[0] for p in episodes_poses])
     for j in range(1, len(regions)):
         coverage.update({f"object_{j}_{a}": v for a, v in
                          pose_coverage(regions[j], [p[j] for p in episodes_poses]).items()})
-    return _summary(spec, mesh, config, outcomes, totals, coverage), rows
+    return _summary(spec, mesh, config, run.outcomes, run.totals, coverage), run.rows
 
 
-def _new_totals() -> dict[str, float]:
-    return dict.fromkeys(("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0)
+@dataclass
+class _MeshRun:
+    """What every attempt on one mesh shares (planner, tracking lead, the mesh's points, the grasp
+    adjustments) and what the attempts collect (timing totals, outcomes, parquet rows)."""
+
+    planner: EpisodePlanner
+    lead: float  #: the drive's tracking lag, s, that plans lead by (0 without ``track_lead``)
+    affording_point: np.ndarray
+    function_point: np.ndarray
+    adjustments: _GraspAdjustments
+    totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(
+        ("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0))
+    outcomes: list[EpisodeOutcome] = field(default_factory=list)
+    rows: list = field(default_factory=list)  #: ``store.EpisodeRows`` of the attempts that made segments
+
+    @classmethod
+    def start(cls, session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray],
+              config: GenerationConfig) -> _MeshRun:
+        from affordgen_ops.trajectories.simcheck import drive_lag_s
+
+        aff = planned[spec.affording_point]
+        return cls(session.episode_planner(config.plan),
+                   drive_lag_s(session.env) if config.plan.track_lead else 0.0,
+                   aff, planned[spec.function_point], _GraspAdjustments(config.plan, asset, aff))
+
+    def record(self, outcome: EpisodeOutcome, row, total: int, progress) -> None:
+        """Keep one attempt's outcome (and its rows, None when it made no segments); report progress."""
+        if row is not None:
+            self.rows.append(row)
+        self.outcomes.append(outcome)
+        if progress:
+            progress(outcome.episode, total, outcome)
 
 
 class _GraspAdjustments:
