@@ -6,8 +6,14 @@ anchors' matches can: distinctive places near it (the heel, the tip, the handle'
 belong, and the map that carries them carries the keypoint too. Here that map is a moving-least-squares
 affine fit, one scale and offset per canonical axis, with the anchors weighted by their match similarity
 and by a Gaussian of their distance to the keypoint (Schaefer et al., "Image deformation using moving least
-squares", 2006). ``fuse`` then weighs the fit against the vote by their uncertainties, so the vote keeps
-the directions in which it is sharp (across the blade) and the fit takes those in which it is not.
+squares", 2006). Two kinds of bad match are weighed down: an anchor whose views disagree about where it
+landed (a blade's tip matched to the tip in one view and halfway along the blade in another), and an anchor
+the fit around the keypoint does not explain (iteratively reweighted least squares with a Gaussian of the
+residual, a redescending M-estimator). The bounding box's ends join the anchors axis by axis: the
+canonical frames agree on them (a knife's tip is its +x end), so where the features along a blade drift
+toward its heel, the tip still says how long the blade is. ``fuse`` then weighs the fit against the vote by their
+uncertainties, so the vote keeps the directions in which it is sharp (across the blade) and the fit takes
+those in which it is not.
 
 Plain numpy, used by ``affordgen_ops.correspondence``.
 """
@@ -30,13 +36,16 @@ class AnchorMatches:
 
 def match_anchors(source_points: np.ndarray, anchor_index: np.ndarray, target_points: np.ndarray,
                   similarity: np.ndarray, distinctiveness: np.ndarray | None = None,
-                  min_views: int = 2) -> AnchorMatches:
+                  min_views: int = 2, view_spread: float | None = None) -> AnchorMatches:
     """Collapse per-view matches (one row per view and anchor) into one target point per anchor.
 
     ``anchor_index`` says which of ``source_points`` each row matched. An anchor seen in fewer than
     ``min_views`` views has no second opinion and gets no weight. ``distinctiveness`` (per anchor, from the
     source alone) multiplies the weight: a point that looks like places far from it on its own mesh (the
     middle of a uniform blade) matches anywhere along them, and the fit should lean on the heel and the tip.
+    ``view_spread`` (target units), when given, multiplies the weight by exp(-s^2 / 2 view_spread^2), where
+    s^2 is the similarity-weighted mean squared distance of the anchor's matches from their mean: views that
+    disagree mean at least one of them matched the wrong place, and the mean of the two is neither.
     """
     n = len(source_points)
     sim = np.clip(similarity, 1e-6, None)
@@ -48,29 +57,73 @@ def match_anchors(source_points: np.ndarray, anchor_index: np.ndarray, target_po
     seen = counts > 0
     target[seen] /= weight_sum[seen, None]
     weight = np.where(counts >= min_views, weight_sum / np.maximum(counts, 1), 0.0)
+    if view_spread is not None:
+        sq = ((target_points - target[anchor_index]) ** 2).sum(1)
+        spread2 = np.bincount(anchor_index, weights=sim * sq, minlength=n) / np.maximum(weight_sum, 1e-12)
+        weight = weight * np.exp(-spread2 / (2 * view_spread**2))
     if distinctiveness is not None:
         weight = weight * np.clip(distinctiveness, 0.0, None)
     return AnchorMatches(np.asarray(source_points, dtype=float), target, weight)
 
 
+@dataclass(frozen=True)
+class Extremes:
+    """Each canonical axis's two ends on the source and on the target: a correspondence every pair of meshes
+    canonicalised alike has (the copy baseline rests on it), which the fit uses axis by axis (a knife's tip
+    is its +x end whatever its features say)."""
+
+    source: np.ndarray  #: (3, 2, 3) per axis, (min end, max end): where on the source that end is
+    target: np.ndarray  #: (3, 2) per axis, (min, max): the target's bounding box
+    weight: float  #: what each end counts for, in anchor weight
+
+
+def bounding_extremes(source_vertices: np.ndarray, target_bounds: np.ndarray, weight: float,
+                      tolerance: float) -> Extremes:
+    """The ends of the source's bounding box along each axis (the centroid of the vertices within
+    ``tolerance`` of it, so a flat face's end sits in its middle) paired with the target's box."""
+    v = np.asarray(source_vertices, dtype=float)
+    lo, hi = v.min(0), v.max(0)
+    ends = np.array([[v[v[:, k] <= lo[k] + tolerance].mean(0), v[v[:, k] >= hi[k] - tolerance].mean(0)]
+                     for k in range(3)])
+    return Extremes(ends, np.asarray(target_bounds, dtype=float).T.copy(), float(weight))
+
+
 def local_affine(matches: AnchorMatches, point: np.ndarray, radius: float, scale: float,
-                 ridge: float = 1e-3) -> np.ndarray:
+                 ridge: float = 1e-3, residual: float | None = None, iterations: int = 4,
+                 extremes: Extremes | None = None) -> np.ndarray:
     """Where the per-axis affine map fitted to the anchors around ``point`` carries it.
 
     ``radius`` is the width of the locality kernel (source units); ``scale`` the overall target/source size
     ratio, which a small ``ridge`` pulls each axis's scale toward, so an axis the anchors barely span (a
-    blade's thickness) keeps the overall scale instead of a wild one.
+    blade's thickness) keeps the overall scale instead of a wild one. ``residual`` (target units), when
+    given, refits ``iterations`` times with each anchor's weight times exp(-r^2 / 2 residual^2), r its
+    distance from where the previous fit carries it: a few consistently wrong matches stop bending the map.
+    ``extremes`` adds, on each axis, the bounding box's two ends as anchors of that axis alone, weighted
+    by the same locality kernel and never reweighted.
     """
     offsets = matches.source - point
-    w = matches.weight * np.exp(-(offsets**2).sum(1) / (2 * radius**2))
-    total = w.sum()
-    if total <= 0:
+    prior = matches.weight * np.exp(-(offsets**2).sum(1) / (2 * radius**2))
+    if prior.sum() <= 0:
         raise ValueError("no weighted anchor near the point")
-    src_mean = (w[:, None] * matches.source).sum(0) / total
-    tgt_mean = (w[:, None] * matches.target).sum(0) / total
-    ds, dt = matches.source - src_mean, matches.target - tgt_mean
-    lam = ridge * total * radius**2
-    axis_scale = ((w[:, None] * ds * dt).sum(0) + lam * scale) / ((w[:, None] * ds**2).sum(0) + lam)
+    if extremes is None:
+        end_s, end_t, end_w = np.zeros((3, 0)), np.zeros((3, 0)), np.zeros((3, 0))
+    else:
+        end_s = extremes.source[np.arange(3), :, np.arange(3)]  # (3, 2): axis k's ends, coordinate k
+        end_t = extremes.target
+        end_w = extremes.weight * np.exp(-((extremes.source - point) ** 2).sum(2) / (2 * radius**2))
+    w = prior
+    for _ in range(1 + (iterations if residual is not None else 0)):
+        total = w.sum() + end_w.sum(1)  # (3,) per axis
+        src_mean = ((w[:, None] * matches.source).sum(0) + (end_w * end_s).sum(1)) / total
+        tgt_mean = ((w[:, None] * matches.target).sum(0) + (end_w * end_t).sum(1)) / total
+        ds, dt = matches.source - src_mean, matches.target - tgt_mean
+        es, et = end_s - src_mean[:, None], end_t - tgt_mean[:, None]
+        lam = ridge * total * radius**2
+        axis_scale = (((w[:, None] * ds * dt).sum(0) + (end_w * es * et).sum(1) + lam * scale)
+                      / ((w[:, None] * ds**2).sum(0) + (end_w * es**2).sum(1) + lam))
+        if residual is not None:
+            r2 = ((tgt_mean + axis_scale * ds - matches.target) ** 2).sum(1)
+            w = prior * np.exp(-r2 / (2 * residual**2))
     return tgt_mean + axis_scale * (point - src_mean)
 
 

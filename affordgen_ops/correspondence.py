@@ -38,7 +38,14 @@ import torch
 import trimesh
 from scipy.spatial.distance import cdist
 
-from affordgen_ops.anchor_fit import AnchorMatches, fuse, local_affine, match_anchors, vote_covariance
+from affordgen_ops.anchor_fit import (
+    AnchorMatches,
+    bounding_extremes,
+    fuse,
+    local_affine,
+    match_anchors,
+    vote_covariance,
+)
 from affordgen_ops.conventions import category_alignment_4x4
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.features import FeatureBackend, FeatureMaps, cache_dir, make_backend
@@ -66,6 +73,12 @@ HIGH_CONFIDENCE = 0.5
 #: same all along, and the fit beats the vote on every knife keypoint. Elsewhere, and across categories, the
 #: vote is better (one mug's handle is no affine image of another's), so it stays.
 ANCHOR_PLACEMENT: frozenset[str] = frozenset({"knife"})
+#: The version of what each placement computes, for the ``keypoint_correspondences`` asset's code_version: a
+#: change to one placement marks stale only the partitions it places ("anchors" 4: anchors whose views
+#: disagree, and anchors the fit does not explain, are weighed down; the bounding box's ends join the fit).
+PLACEMENT_VERSIONS: dict[str, str] = {"vote": "3", "anchors": "4"}
+#: A bounding box's end is the centroid of the vertices this close to it (fraction of the diagonal).
+EXTREME_TOLERANCE = 0.005
 #: The vote's uncertainty never goes below this (fraction of the target's diagonal) when it meets the fit.
 VOTE_FLOOR = 0.005
 
@@ -192,6 +205,15 @@ class CorrespondenceConfig:
     #: fraction of the diagonal) ** ``anchor_distinct_power``: the heel and tip count, the blade's flat barely.
     anchor_distinct_radius: float = 0.05
     anchor_distinct_power: float = 2.0
+    #: An anchor whose views put it in different places is weighed down by exp(-s^2 / 2 (this x the target's
+    #: diagonal)^2), s its matches' spread; None keeps every view-consistent or not alike.
+    anchor_view_spread: float | None = 0.04
+    #: The fit is refitted (4 times) with each anchor weighed by a Gaussian of its residual, this fraction of
+    #: the target's diagonal wide; None fits once.
+    anchor_residual: float | None = 0.025
+    #: Each end of each canonical axis (the bounding box's faces) joins the fit of that axis as an anchor this
+    #: many times the best anchor's weight; None leaves the ends out.
+    anchor_extreme_weight: float | None = 100.0
     seed: int = 0
 
     def rig(self) -> ViewRig:
@@ -480,6 +502,11 @@ def config_for_aligned(source_category: str | None, target_category: str | None,
     return base
 
 
+def code_version(source_category: str | None, target_category: str | None) -> str:
+    """The version of the pair's default transfer (its placement's ``PLACEMENT_VERSIONS`` entry)."""
+    return PLACEMENT_VERSIONS[config_for_aligned(source_category, target_category).placement or "vote"]
+
+
 def _candidate(config: CorrespondenceConfig, flip: str) -> np.ndarray:
     """The transform applied to the source for one candidate: the flip after the category alignment."""
     return _flip(flip) @ _flip(config.alignment)
@@ -744,14 +771,23 @@ def _anchor_matches(source: PreparedSource, flip: str, matrix: np.ndarray, targe
     """The source's anchors matched onto the target under ``flip``, weighted by how distinctive they are."""
     points, weights = _source_anchors(source, flip, matrix, config)
     votes = _votes(source.flipped[flip], points, points.mean(0), target, config)
-    return match_anchors(points, votes.source_index, votes.target_point, votes.similarity, weights)
+    spread = None if config.anchor_view_spread is None else config.anchor_view_spread * target.diagonal
+    return match_anchors(points, votes.source_index, votes.target_point, votes.similarity, weights,
+                         view_spread=spread)
 
 
 def _anchored(anchors: AnchorMatches, votes: KeypointVotes, estimate: np.ndarray, keypoint: np.ndarray,
               source: PreparedViews, target: PreparedViews, config: CorrespondenceConfig) -> np.ndarray:
     """``estimate`` fused with the anchors' local affine fit at ``keypoint`` (flipped source frame)."""
     try:
-        fit = local_affine(anchors, keypoint, config.anchor_radius * source.radius, target.radius / source.radius)
+        residual = None if config.anchor_residual is None else config.anchor_residual * target.diagonal
+        extremes = None
+        if config.anchor_extreme_weight is not None:
+            extremes = bounding_extremes(source.mesh.vertices, target.mesh.bounds,
+                                         config.anchor_extreme_weight * float(anchors.weight.max(initial=0.0)),
+                                         EXTREME_TOLERANCE * source.diagonal)
+        fit = local_affine(anchors, keypoint, config.anchor_radius * source.radius, target.radius / source.radius,
+                           residual=residual, extremes=extremes)
     except ValueError:  # no anchor near the keypoint matched in two views: the vote is all there is
         return estimate
     used = votes.used if votes.used.any() else np.ones(len(votes.similarity), bool)

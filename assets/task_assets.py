@@ -20,6 +20,7 @@ from affordgen_ops.correspondence import (
     correspondence_png,
     transfer_keypoints,
 )
+from affordgen_ops.correspondence import code_version as correspondence_code_version
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.previews import render_views_png
 from affordgen_ops.storage import atomic_directory
@@ -136,7 +137,7 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
         key=[task.key_prefix, CORRESPONDENCE_STAGE],
         partitions_def=mesh_partitions(task.category),
         group_name=task.key_prefix,
-        code_version="3",
+        code_version=correspondence_code_version(task.source_category, task.category),
         deps=[
             dg.AssetDep(canonical_asset_key(task.category)),
             dg.AssetDep(SOURCE_STAGE, partition_mapping=dg.SpecificPartitionsPartitionMapping([task.name])),

@@ -7,8 +7,10 @@ for a category, ``TaskSpec.source_mesh_key`` for a cross-category task), canonic
 2026-12-15). The targets are the generator's seeds from ``--first-seed`` on; the error of each keypoint is
 its distance to the generator's ground truth divided by the target's bounding-box diagonal.
 Both baselines copy the source keypoint in a normalised canonical frame (centred on the bounding box, scaled
-by its diagonal, or by each extent). "conf. wrong" is the share of keypoints with confidence at least
-``HIGH_CONFIDENCE`` and error above 10 %.
+by its diagonal, or by each extent). "beats baseline" is the share of targets on which the transfer's error
+is below the (diagonal) baseline's, and "p" the one-sided Wilcoxon signed-rank test of the paired errors (how
+likely a difference this size is if the transfer were no better than copying). "conf. wrong" is the share
+of keypoints with confidence at least ``HIGH_CONFIDENCE`` and error above 10 %.
 
 Poses: ``gt`` uses the generator's canonical meshes as they are; ``estimated`` writes every mesh (the
 source too) in a random raw pose with ``meshes.library.write_generated``, canonicalises it with
@@ -17,6 +19,8 @@ source too) in a random raw pose with ``meshes.library.write_generated``, canoni
     nice .venv/bin/python benchmarks/correspondence_accuracy.py --targets 30 --backends dinov2 fpfh \\
         --poses gt estimated --out docs/correspondence_results.md
     nice .venv/bin/python benchmarks/correspondence_accuracy.py --sweep --targets 6   # defaults by measurement
+    nice .venv/bin/python benchmarks/correspondence_accuracy.py --tasks knife --targets 105 \\
+        --set anchor_extreme_weight=None   # any CorrespondenceConfig field, e.g. one part of the fit left out
 """
 
 from __future__ import annotations
@@ -240,19 +244,31 @@ def pct(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
+def paired(errors: Sequence[float], baseline: Sequence[float]) -> tuple[float, float]:
+    """(share of targets where ``errors`` beats ``baseline``, one-sided Wilcoxon signed-rank p of the pairs)."""
+    from scipy.stats import wilcoxon
+
+    e, b = np.asarray(errors), np.asarray(baseline)
+    wins = float(np.mean(e < b))
+    p = float(wilcoxon(e, b, alternative="less").pvalue) if len(e) >= 6 and np.any(e != b) else float("nan")
+    return wins, p
+
+
 def table(rows: list[Row], title: str) -> str:
     lines = [f"**{title}**", "",
-             "| task | keypoint | n | median err % | p90 err % | baseline (diag) % | baseline (per-axis) % "
-             "| confident | conf. wrong % |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| task | keypoint | n | median err % | p90 err % | baseline (diag) % | baseline p90 % "
+             "| baseline (per-axis) % | beats baseline % | p | confident | conf. wrong % |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         n = len(r.errors)
         if not n:
             continue
+        wins, p = paired(r.errors, r.baseline)
         lines.append(
             f"| {r.task} | {r.target_keypoint} | {n} | {pct(np.median(r.errors))} | {pct(np.percentile(r.errors, 90))} "
-            f"| {pct(np.median(r.baseline))} | {pct(np.median(r.baseline_axis))} | {r.confident} "
-            f"| {pct(r.confident_wrong / n)} |")
+            f"| {pct(np.median(r.baseline))} | {pct(np.percentile(r.baseline, 90))} "
+            f"| {pct(np.median(r.baseline_axis))} "
+            f"| {100 * wins:.0f} | {p:.0e} | {r.confident} | {pct(r.confident_wrong / n)} |")
     return "\n".join(lines)
 
 
@@ -337,6 +353,24 @@ def _equivalent(task: Task, chosen: str, applied: str) -> bool:
     return False
 
 
+def overrides(pairs: Sequence[str]) -> dict[str, object]:
+    """``FIELD=VALUE`` pairs as CorrespondenceConfig keyword arguments; the value is a Python literal."""
+    import ast
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(corr.CorrespondenceConfig)}
+    out: dict[str, object] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {pair}: expected FIELD=VALUE with FIELD a CorrespondenceConfig field")
+        try:
+            out[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[name] = value  # a bare string, e.g. aggregation=mean
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--targets", type=int, default=30, help="target meshes per task")
@@ -350,6 +384,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="designated: the bundled source the pipeline transfers from; generated: seed 0")
     parser.add_argument("--placement", choices=["vote", "anchors"],
                         help="the final step for every task (default: each pair's, correspondence.config_for)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", dest="overrides",
+                        help="override CorrespondenceConfig fields, e.g. anchor_extreme_weight=None (a Python literal)")
     parser.add_argument("--sweep", action="store_true", help="the parameter sweep instead of the tables")
     parser.add_argument("--flip-test", action="store_true", help="recovery of deliberately flipped targets")
     parser.add_argument("--only", nargs="+", help="sweep: run only the variants whose label contains one of these")
@@ -368,13 +404,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         task_list = [t for t in tasks() if not args.tasks or t.name in args.tasks]
         for poses in args.poses:
             for backend in args.backends:
-                config = corr.CorrespondenceConfig(backend=backend, weights=args.weights, placement=args.placement)
+                config = corr.CorrespondenceConfig(backend=backend, weights=args.weights, placement=args.placement,
+                                                   **overrides(args.overrides))
                 rows, times = run(config, task_list, args.targets, poses, first_seed=args.first_seed,
                                   source=args.source)
                 mean_med, worst, wrong = summary(rows)
                 seeds = f", target seeds from {args.first_seed}" if args.first_seed != 1 else ""
                 source = ("designated bundled sources" if args.source == "designated" else "generated seed-0 sources")
                 placement = f", placement {args.placement} everywhere" if args.placement else ""
+                placement += "".join(f", {o}" for o in args.overrides)
                 out.append(table(rows, f"backend {backend}, {poses} canonical poses, {source}{seeds}{placement}"))
                 out.append("")
                 out.append(f"Mean of medians {pct(mean_med)} %, worst median {pct(worst)} %, confidently wrong "

@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
-from affordgen_ops.anchor_fit import AnchorMatches, fuse, local_affine, match_anchors, vote_covariance
+from affordgen_ops.anchor_fit import (
+    AnchorMatches,
+    bounding_extremes,
+    fuse,
+    local_affine,
+    match_anchors,
+    vote_covariance,
+)
 
 
 def _bar(n: int = 400, seed: int = 0) -> np.ndarray:
@@ -58,6 +66,64 @@ def test_unseen_or_single_view_anchors_carry_no_weight() -> None:
     np.testing.assert_allclose(distinct.weight, [0.1, 0.0, 0.3, 0.0])
     with pytest.raises(ValueError):
         local_affine(AnchorMatches(source, source, np.zeros(4)), source[0], radius=0.1, scale=1.0)
+
+
+def test_anchors_whose_views_disagree_are_weighed_down() -> None:
+    """Anchor 0's two views agree; anchor 1's land 4 cm apart (one matched the wrong place)."""
+    source = _bar(2)
+    index = np.array([0, 0, 1, 1])
+    target_points = np.array([[0.10, 0, 0], [0.10, 0, 0], [0.10, 0, 0], [0.14, 0, 0]])
+    similarity = np.full(4, 0.8)
+    plain = match_anchors(source, index, target_points, similarity)
+    checked = match_anchors(source, index, target_points, similarity, view_spread=0.01)
+    np.testing.assert_allclose(plain.weight, [0.8, 0.8])
+    assert checked.weight[0] == pytest.approx(0.8)
+    # spread^2 = mean squared distance from their mean (2 cm each side): exp(-0.02^2 / (2 * 0.01^2))
+    assert checked.weight[1] == pytest.approx(0.8 * np.exp(-2.0))
+    np.testing.assert_allclose(checked.target, plain.target)
+
+
+def test_reweighting_by_residual_ignores_a_few_consistently_wrong_anchors() -> None:
+    """A fifth of the anchors near the point all landed 3 cm off along x; the true map is a pure scale."""
+    source = _bar(500, seed=2)
+    target = 1.2 * source
+    wrong = np.abs(source[:, 0] - 0.05) < 0.03
+    wrong &= np.random.default_rng(3).random(len(source)) < 0.4
+    target[wrong, 0] -= 0.03
+    matches = AnchorMatches(source, target, np.ones(len(source)))
+    point = np.array([0.05, 0.0, 0.0])  # truth: 0.06
+    plain = local_affine(matches, point, radius=0.05, scale=1.2)
+    robust = local_affine(matches, point, radius=0.05, scale=1.2, residual=0.005)
+    assert abs(plain[0] - 0.06) > 0.004
+    assert abs(robust[0] - 0.06) < 0.1 * abs(plain[0] - 0.06)
+    clean = AnchorMatches(source, 1.2 * source, np.ones(len(source)))
+    np.testing.assert_allclose(local_affine(clean, point, 0.05, 1.2, residual=0.005), 1.2 * point, atol=1e-9)
+
+
+def test_bounding_extremes_pair_the_boxes_ends() -> None:
+    """Each axis's ends: the centroid of the source vertices on that face, and the target's bounds."""
+    box = trimesh.creation.box(extents=(0.3, 0.04, 0.01))
+    ends = bounding_extremes(box.vertices, np.array([[-0.2, -0.03, 0.0], [0.1, 0.03, 0.02]]), 5.0, 1e-6)
+    np.testing.assert_allclose(ends.source[0], [[-0.15, 0, 0], [0.15, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(ends.source[2], [[0, 0, -0.005], [0, 0, 0.005]], atol=1e-12)
+    np.testing.assert_allclose(ends.target, [[-0.2, 0.1], [-0.03, 0.03], [0.0, 0.02]])
+    assert ends.weight == 5.0
+
+
+def test_the_boxes_ends_correct_anchors_that_drift_toward_the_middle() -> None:
+    """Every anchor landed at 0.8 x where it belongs along x (features that place the middle of a blade too
+    near its heel); the boxes' ends, which the canonical frames agree on, pull the fit back toward the truth."""
+    source = _bar(500, seed=4)
+    target = source.copy()
+    target[:, 0] *= 0.8
+    matches = AnchorMatches(source, target, np.ones(len(source)))
+    ends = bounding_extremes(source, np.array([source.min(0), source.max(0)]), weight=len(source), tolerance=0.002)
+    point = np.array([0.1, 0.0, 0.0])  # truth: the identity, 0.1
+    plain = local_affine(matches, point, radius=0.05, scale=1.0)
+    with_ends = local_affine(matches, point, radius=0.05, scale=1.0, extremes=ends)
+    assert plain[0] == pytest.approx(0.08, abs=1e-3)
+    assert abs(with_ends[0] - 0.1) < 0.5 * abs(plain[0] - 0.1)
+    np.testing.assert_allclose(with_ends[1:], plain[1:], atol=1e-3)  # y and z were right and stay so
 
 
 def test_fusion_keeps_the_vote_where_it_is_sharp() -> None:

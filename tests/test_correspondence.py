@@ -17,6 +17,7 @@ from affordgen_ops.conventions import TASKS, category_alignment, category_alignm
 from affordgen_ops.correspondence import (
     AXIS_ROTATIONS,
     FLIPS,
+    PLACEMENT_VERSIONS,
     CorrespondenceConfig,
     PreparedSource,
     _icp_observable,
@@ -28,6 +29,7 @@ from affordgen_ops.correspondence import (
     transfer_canonical,
     transfer_keypoints,
 )
+from affordgen_ops.correspondence import code_version as correspondence_code_version
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.meshes.generators import generate
 from affordgen_ops.meshes.library import write_generated
@@ -180,6 +182,14 @@ def test_alignment_comes_from_the_tasks() -> None:
     assert config_for("knife", "saw").placement == "vote"  # across categories the vote is better
     assert config_for("knife", "knife", CorrespondenceConfig(placement="vote")).placement == "vote"  # asked for
     assert config_for("shoe", "teapot").flips == "rotations"  # no task relates them: search every axis turn
+
+
+def test_a_placement_change_marks_stale_only_what_that_placement_places() -> None:
+    """The asset's code_version is its placement's: the knife's anchors version, the vote's elsewhere."""
+    assert correspondence_code_version("knife", "knife") == PLACEMENT_VERSIONS["anchors"]
+    assert correspondence_code_version("mug", "mug") == PLACEMENT_VERSIONS["vote"]
+    assert correspondence_code_version("knife", "saw") == PLACEMENT_VERSIONS["vote"]
+    assert PLACEMENT_VERSIONS["anchors"] != PLACEMENT_VERSIONS["vote"]
 
 
 def test_knife_keypoints_placed_with_the_anchors() -> None:
