@@ -70,8 +70,9 @@ CACHE_VERSION = 1
 HIGH_CONFIDENCE = 0.5
 #: Categories whose in-category transfers end with the anchors' fit (``placement="anchors"``), chosen by
 #: measurement (docs/correspondence.md): a knife's blade_mid and handle_center lie along parts that look the
-#: same all along, and the fit beats the vote on every knife keypoint. Elsewhere, and across categories, the
-#: vote is better (one mug's handle is no affine image of another's), so it stays.
+#: same all along, and the fit beats the vote on every knife keypoint. Teapots and knife -> saw measure worse
+#: with the fit; mugs have better medians with it but longer tails, and keep the vote until mug hanging's
+#: yield has been measured with it (docs/correspondence.md, "Placement by measurement").
 ANCHOR_PLACEMENT: frozenset[str] = frozenset({"knife"})
 #: The version of what each placement computes, for the ``keypoint_correspondences`` asset's code_version: a
 #: change to one placement marks stale only the partitions it places ("anchors" 4: anchors whose views
@@ -206,7 +207,7 @@ class CorrespondenceConfig:
     anchor_distinct_radius: float = 0.05
     anchor_distinct_power: float = 2.0
     #: An anchor whose views put it in different places is weighed down by exp(-s^2 / 2 (this x the target's
-    #: diagonal)^2), s its matches' spread; None keeps every view-consistent or not alike.
+    #: diagonal)^2), s its matches' spread; None weighs consistent and inconsistent anchors alike.
     anchor_view_spread: float | None = 0.04
     #: The fit is refitted (4 times) with each anchor weighed by a Gaussian of its residual, this fraction of
     #: the target's diagonal wide; None fits once.
