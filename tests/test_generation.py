@@ -8,6 +8,7 @@ command line on a bundled knife with its sidecar's keypoints.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -16,12 +17,21 @@ import pyarrow.parquet as pq
 import pytest
 
 from affordgen_ops.conventions import TASKS
+from affordgen_ops.demos import DemoError
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.sim.scene import Region
 from affordgen_ops.trajectories.plan import PlanError, retime, slerp_poses
 from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_poses
 from affordgen_ops.trajectories.replay import invert
-from affordgen_ops.trajectories.source import alignment_matrix, demo_task_for, split_segments, table_pose_matrix
+from affordgen_ops.trajectories.source import (
+    SegmentBounds,
+    SourceTrajectory,
+    alignment_matrix,
+    demo_task_for,
+    recorded_path,
+    split_segments,
+    table_pose_matrix,
+)
 from affordgen_ops.trajectories.store import EpisodeRows, read_episodes, read_trajectories, write_trajectories
 
 REPO = Path(__file__).resolve().parent.parent
@@ -77,6 +87,30 @@ def test_segments_out_of_order_are_refused():
     ee = np.tile(np.eye(4), (10, 1, 1))
     with pytest.raises(AffordGenError, match="out of order"):
         split_segments(ee, np.eye(4), 6, 4, 10)
+
+
+def test_a_relative_mesh_path_a_demo_recorded_is_found_from_elsewhere(tmp_path: Path, monkeypatch):
+    """Demos recorded from the repository root name ``storage/...``; generation run from another directory
+    finds it through the demo's own ancestors, and a mesh that is gone is one clear error naming the demo."""
+    source = tmp_path / "repo" / "storage" / "source_demos" / "mug-hang"
+    (source / "demos").mkdir(parents=True)
+    (source / "source_mesh").mkdir()
+    demo = source / "demos" / "episode_0000.mcap"
+    demo.write_bytes(b"")
+    mesh = source / "source_mesh" / "mesh.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    monkeypatch.chdir(tmp_path)
+    recorded = "storage/source_demos/mug-hang/source_mesh/mesh.obj"
+    assert recorded_path(demo, recorded) == mesh
+    assert recorded_path(demo, str(mesh)) == mesh
+    missing = recorded_path(demo, "storage/elsewhere/mesh.obj")
+    assert missing == Path("storage/elsewhere/mesh.obj")
+    eye = np.eye(4)
+    trajectory = SourceTrajectory(demo, "mug-hang", "mug-hang", SegmentBounds(0, 1, 2, 3, 4), np.zeros((4, 4, 4)),
+                                  np.zeros(4), eye, eye, eye, np.zeros(3), np.zeros(3), mesh_path=missing)
+    with pytest.raises(DemoError, match=r"episode_0000\.mcap: the demonstrated object's mesh .* is not there"):
+        trajectory.load_mesh()
+    assert len(dataclasses.replace(trajectory, mesh_path=mesh).load_mesh().faces) == 1
 
 
 def test_table_pose_drops_tilt_and_height():

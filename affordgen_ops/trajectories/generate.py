@@ -462,8 +462,9 @@ class _GraspAdjustments:
     def of(self, key: Any, src: SourceTrajectory) -> tuple[np.ndarray, np.ndarray]:
         if key not in self._made:
             aff = self.affording_point
-            adjust = grasp_turn(src.load_mesh(), src.affording_point, self.target_mesh, aff, src.approach()) \
-                if self.plan.adapt_grasp else np.eye(4)
+            source_mesh = src.load_mesh() if self.plan.adapt_grasp else None  # None: the demo names no mesh
+            adjust = np.eye(4) if source_mesh is None else \
+                grasp_turn(source_mesh, src.affording_point, self.target_mesh, aff, src.approach())
             slide = grasp_slide_axis(self.target_mesh, aff, src.approach()) if self.plan.slide_grasp \
                 else np.zeros(3)
             self._made[key] = (adjust, slide)

@@ -135,11 +135,13 @@ class SourceTrajectory:
     object_index: int = 0  #: which of the task's objects this segment grasps and places (0 for one object)
 
     def load_mesh(self):
-        """The demonstrated object's mesh in the target category's frame, or None if unknown."""
+        """The demonstrated object's mesh in the target category's frame, or None if the demo names none."""
         import trimesh
 
-        if self.mesh_path is None or not Path(self.mesh_path).is_file():
+        if self.mesh_path is None:
             return None
+        if not Path(self.mesh_path).is_file():
+            raise DemoError(self.path, f"the demonstrated object's mesh {self.mesh_path} is not there")
         mesh = trimesh.load(self.mesh_path, force="mesh", process=False)
         mesh.apply_transform(self.alignment)
         return mesh
@@ -287,9 +289,22 @@ def _segment_source(demo: Demo, task: TaskSpec, fk, path: Path, k: int) -> Sourc
         goal=_pose_matrix(demo.goal_pose[seg.skill_start]) @ goal_reference(demo.task, i),
         affording_point=align[:3, :3] @ np.asarray(ann.affording_point, dtype=float),
         function_point=skill_align[:3, :3] @ np.asarray(ann.function_point, dtype=float),
-        mesh_path=Path(demo.mesh["path"]) if demo.mesh.get("path") else None, alignment=align,
+        mesh_path=recorded_path(path, demo.mesh["path"]) if demo.mesh.get("path") else None, alignment=align,
         skill_alignment=skill_align, object_index=i,
     )
+
+
+def recorded_path(demo_path: Path, recorded: str) -> Path:
+    """A path a demo recorded, as it is meant: a relative one is relative to the directory the recorder ran
+    in, which is the working directory or, when generation runs from elsewhere, one of the demo's own
+    ancestors (``storage/...`` recorded from the repository root). Returned as recorded if none has it."""
+    path = Path(recorded)
+    if path.is_absolute() or path.exists():
+        return path
+    for parent in Path(demo_path).resolve().parents:
+        if (parent / path).exists():
+            return parent / path
+    return path
 
 
 def goal_reference(task_name: str, object_index: int = 0) -> np.ndarray:
