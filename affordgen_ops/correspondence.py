@@ -71,8 +71,8 @@ HIGH_CONFIDENCE = 0.5
 #: Categories whose in-category transfers end with the anchors' fit (``placement="anchors"``), chosen by
 #: measurement (docs/correspondence.md): a knife's blade_mid and handle_center lie along parts that look the
 #: same all along, and the fit beats the vote on every knife keypoint. Teapots and knife -> saw measure worse
-#: with the fit; mugs have better medians with it but longer tails, and keep the vote until mug hanging's
-#: yield has been measured with it (docs/correspondence.md, "Placement by measurement").
+#: with the fit. Mugs measure better with it (medians, and mug hanging 84 against 77 of 100) but keep the
+#: vote until every mug figure is re-measured with it (docs/correspondence.md, "Placement by measurement").
 ANCHOR_PLACEMENT: frozenset[str] = frozenset({"knife"})
 #: The version of what each placement computes, for the ``keypoint_correspondences`` asset's code_version: a
 #: change to one placement marks stale only the partitions it places ("anchors" 4: anchors whose views
