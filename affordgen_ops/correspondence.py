@@ -40,6 +40,7 @@ from scipy.spatial.distance import cdist
 
 from affordgen_ops.anchor_fit import (
     AnchorMatches,
+    Extremes,
     bounding_extremes,
     fuse,
     local_affine,
@@ -777,16 +778,22 @@ def _anchor_matches(source: PreparedSource, flip: str, matrix: np.ndarray, targe
                          view_spread=spread)
 
 
-def _anchored(anchors: AnchorMatches, votes: KeypointVotes, estimate: np.ndarray, keypoint: np.ndarray,
-              source: PreparedViews, target: PreparedViews, config: CorrespondenceConfig) -> np.ndarray:
+def _box_ends(anchors: AnchorMatches, source: PreparedViews, target: PreparedViews,
+              config: CorrespondenceConfig) -> Extremes | None:
+    """The bounding boxes' ends the fit uses on this target (``anchor_extreme_weight``), made once per target."""
+    if config.anchor_extreme_weight is None:
+        return None
+    return bounding_extremes(source.mesh.vertices, target.mesh.bounds,
+                             config.anchor_extreme_weight * float(anchors.weight.max(initial=0.0)),
+                             EXTREME_TOLERANCE * source.diagonal)
+
+
+def _anchored(anchors: AnchorMatches, extremes: Extremes | None, votes: KeypointVotes, estimate: np.ndarray,
+              keypoint: np.ndarray, source: PreparedViews, target: PreparedViews,
+              config: CorrespondenceConfig) -> np.ndarray:
     """``estimate`` fused with the anchors' local affine fit at ``keypoint`` (flipped source frame)."""
+    residual = None if config.anchor_residual is None else config.anchor_residual * target.diagonal
     try:
-        residual = None if config.anchor_residual is None else config.anchor_residual * target.diagonal
-        extremes = None
-        if config.anchor_extreme_weight is not None:
-            extremes = bounding_extremes(source.mesh.vertices, target.mesh.bounds,
-                                         config.anchor_extreme_weight * float(anchors.weight.max(initial=0.0)),
-                                         EXTREME_TOLERANCE * source.diagonal)
         fit = local_affine(anchors, keypoint, config.anchor_radius * source.radius, target.radius / source.radius,
                            residual=residual, extremes=extremes)
     except ValueError:  # no anchor near the keypoint matched in two views: the vote is all there is
@@ -905,7 +912,10 @@ def transfer_keypoints(
             prior = _prior(votes, source.flipped[best], target, config.vote_prior_sigma)
         coarse[name] = _aggregate(votes, target.diagonal, config, prior)
     zoomed = _zoom(source, best, best_matrix, coarse, target_mesh, target, config, backend) if config.zoom_views else {}
-    anchors = _anchor_matches(source, best, best_matrix, target, config) if placement == "anchors" else None
+    anchors = extremes = None
+    if placement == "anchors":
+        anchors = _anchor_matches(source, best, best_matrix, target, config)
+        extremes = _box_ends(anchors, source.flipped[best], target, config)
     keypoints: dict[str, TransferredKeypoint] = {}
     for name, votes in per_flip[best].items():
         confidence = _confidence(votes, coarse[name], target.diagonal)
@@ -917,7 +927,7 @@ def transfer_keypoints(
             estimate = _refine_icp(best_samples, keypoint, voted, np.asarray(target_samples),
                                    target.radius / flipped_view.radius, flipped_view.diagonal, config)
         if anchors is not None:
-            estimate = _anchored(anchors, votes, estimate, keypoint, flipped_view, target, config)
+            estimate = _anchored(anchors, extremes, votes, estimate, keypoint, flipped_view, target, config)
         raw = None if raw_from_canonical is None else transform_points(raw_from_canonical, estimate[None])[0]
         keypoints[name] = TransferredKeypoint(name=name, canonical=estimate, voted=voted, raw=raw,
                                               confidence=confidence, votes=votes, zoom_votes=zoom_votes)
