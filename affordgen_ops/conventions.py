@@ -326,3 +326,103 @@ def stage_dir(storage_root: Path | str, stage: str, scope: str, partition_key: s
     """
     path = Path(storage_root) / stage / scope
     return path / partition_key if partition_key is not None else path
+
+
+# --------------------------------------------------------------------------------------------
+# Training datasets: one recipe per static partition of ``<task>/dataset`` (and of policy, evaluation)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DatasetRecipe:
+    """Which demonstrations a training set holds: ``meshes`` seen meshes x ``demos_per_mesh`` episodes each.
+
+    ``method`` names where the demonstrations come from: ``affordgen`` (transferred keypoints on the
+    library's seen meshes); the baselines (``demogen``: the source mesh alone at many poses; ``cpgen``:
+    stretched copies of the source mesh) come through the same renderer, trainer and evaluator.
+    """
+
+    method: str
+    meshes: int
+    demos_per_mesh: int
+
+    @property
+    def key(self) -> str:
+        """Partition key, e.g. ``affordgen_20x50``."""
+        return f"{self.method}_{self.meshes}x{self.demos_per_mesh}"
+
+    @property
+    def demonstrations(self) -> int:
+        return self.meshes * self.demos_per_mesh
+
+
+#: The paper's #Mesh x #Demo grid at full scale, and a small grid that fits the 2-core CPU.
+DATASET_RECIPES: Final = {
+    r.key: r
+    for r in (
+        DatasetRecipe("affordgen", 3, 3),
+        DatasetRecipe("affordgen", 4, 5),
+        DatasetRecipe("affordgen", 20, 50),
+        DatasetRecipe("affordgen", 50, 20),
+        DatasetRecipe("affordgen", 100, 10),
+        DatasetRecipe("affordgen", 1000, 1),
+        # the baselines at the same budgets (the same number of demonstrations per grid; docs/baselines.md):
+        # DemoGen-style, the source mesh alone at N poses; CPGen-style, N stretched copies at one pose each
+        DatasetRecipe("demogen", 1, 9),
+        DatasetRecipe("cpgen", 9, 1),
+        DatasetRecipe("demogen", 1, 20),
+        DatasetRecipe("cpgen", 20, 1),
+        DatasetRecipe("demogen", 1, 1000),
+        DatasetRecipe("cpgen", 1000, 1),
+    )
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation seeds: disjoint from every generation seed
+# --------------------------------------------------------------------------------------------
+
+#: A user's evaluation seed ``S`` becomes the run seed ``EVALUATION_SEED_OFFSET + S``; generation refuses
+#: any run seed at or above the offset (``check_generation_seed``), so no evaluation pose or episode seed
+#: is ever drawn from a seed that generated training data. Evaluation's per-rollout seeds are then drawn
+#: under their own tag ("evaluation", ...), never generation's ("poses"/"episode", ...).
+EVALUATION_SEED_OFFSET: Final = 1 << 40
+
+
+def evaluation_seed(user_seed: int) -> int:
+    """The run seed of an evaluation the user asked for with ``user_seed`` (a non-negative int)."""
+    if not 0 <= int(user_seed) < EVALUATION_SEED_OFFSET:
+        raise ValueError(f"an evaluation seed must lie in [0, {EVALUATION_SEED_OFFSET}), not {user_seed}")
+    return EVALUATION_SEED_OFFSET + int(user_seed)
+
+
+def is_evaluation_seed(seed: int) -> bool:
+    return int(seed) >= EVALUATION_SEED_OFFSET
+
+
+def check_generation_seed(seed: int) -> None:
+    """Raise ``ValueError`` for a generation run seed in the evaluation range."""
+    if is_evaluation_seed(seed) or int(seed) < 0:
+        raise ValueError(f"generation seeds lie in [0, {EVALUATION_SEED_OFFSET}): {seed} is reserved for evaluation")
+
+
+# --------------------------------------------------------------------------------------------
+# Baseline generation seeds: disjoint from AffordGen's and from evaluation's
+# --------------------------------------------------------------------------------------------
+
+#: A baseline's user seed ``S`` becomes the run seed ``BASELINE_SEED_OFFSETS[method] + S`` (``baseline_seed``):
+#: DemoGen-style runs draw from [2**38, 2**39), CPGen-style from [2**39, 2**40), below the evaluation range
+#: (``EVALUATION_SEED_OFFSET``) and above AffordGen's own generation seeds, which lie in [0, 2**38). The
+#: DemoGen-style data replays the source mesh under its own partition key, so without the offset its poses
+#: with seed 0 would be exactly AffordGen's poses of the source mesh's partition.
+BASELINE_SEED_SPAN: Final = 1 << 38
+BASELINE_SEED_OFFSETS: Final = {"demogen": 1 << 38, "cpgen": 2 << 38}
+
+
+def baseline_seed(method: str, user_seed: int) -> int:
+    """The run seed of a baseline's generation asked for with ``user_seed`` (a non-negative int)."""
+    if method not in BASELINE_SEED_OFFSETS:
+        raise ValueError(f"unknown baseline method {method!r} (expected one of {', '.join(BASELINE_SEED_OFFSETS)})")
+    if not 0 <= int(user_seed) < BASELINE_SEED_SPAN:
+        raise ValueError(f"a baseline seed must lie in [0, {BASELINE_SEED_SPAN}), not {user_seed}")
+    return BASELINE_SEED_OFFSETS[method] + int(user_seed)

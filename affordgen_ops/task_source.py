@@ -116,12 +116,17 @@ def source_demo_paths(directory: Path) -> list[Path]:
     return sorted((Path(directory) / DEMOS_DIR).glob("*.mcap"))
 
 
+#: Seeds tried past the requested episodes while none has succeeded (the experts fail 0-2 % of seeds).
+EXTRA_SOURCE_SEEDS = 4
+
+
 def record_task_demos(source: TaskSource, out_dir: Path, episodes: int, seed: int,
-                      log: Callable[[str], None] = print) -> dict[str, Any]:
+                      log: Callable[[str], None] = print, point_cloud: bool = True) -> dict[str, Any]:
     """Record the source task's expert on the (canonical) source mesh into ``<out_dir>/demos``.
 
     At least one episode must succeed: a task without a successful source demonstration has nothing
-    to replay. ``episodes = 0`` records nothing (the source mesh and points alone).
+    to replay, so while none has, up to ``EXTRA_SOURCE_SEEDS`` more seeds are tried. ``episodes = 0``
+    records nothing (the source mesh and points alone).
     """
     if episodes <= 0:
         return {"num_episodes": 0, "success_rate": 0.0, "source_demo": None}
@@ -130,12 +135,13 @@ def record_task_demos(source: TaskSource, out_dir: Path, episodes: int, seed: in
     log(f"recording {episodes} {source.task.source_task} expert episode(s) on {source.canonical.key}")
     summary = record_source_demos(
         source.task.source_task, mesh_path=source.canonical.mesh_path, keypoints=source.canonical.keypoints,
-        episodes=episodes, seed=seed, out_dir=Path(out_dir) / DEMOS_DIR,
+        episodes=episodes, seed=seed, out_dir=Path(out_dir) / DEMOS_DIR, point_cloud=point_cloud,
+        min_successes=1, max_episodes=episodes + EXTRA_SOURCE_SEEDS,
     )
     if summary["source_demo"] is None:
         failures = "; ".join(sorted({str(e["failure"]) for e in summary["episodes"]}))
         raise AffordGenError(
-            f"{source.canonical.key}: the {source.task.source_task} expert failed all {episodes} episode(s) "
-            f"from seed {seed} ({failures}); try another seed or more episodes"
+            f"{source.canonical.key}: the {source.task.source_task} expert failed all {summary['num_episodes']} "
+            f"episode(s) from seed {seed} ({failures}); try another seed"
         )
     return summary

@@ -13,8 +13,9 @@ import dagster as dg
 from affordgen_ops import canonical_store
 from affordgen_ops.conventions import MANIPULATED_CATEGORIES, SIZE_RANGES, source_keys
 from affordgen_ops.errors import AffordGenError
-from pipelines.partitions import mesh_partitions
-from pipelines.resources import MeshLibrary, StorageRoot
+from affordgen_ops.versioning import code_version
+from assets.partitions import mesh_partitions
+from assets.resources import MeshLibrary, StorageRoot
 
 STAGE = "canonical_meshes"
 CHECK_WATERTIGHT = "watertight_after_repair"
@@ -56,10 +57,11 @@ def build_canonical_meshes_asset(category: str) -> dg.AssetsDefinition:
         partitions_def=mesh_partitions(category),
         group_name="meshes",
         kinds={"trimesh"},
-        code_version=canonical_store.STORE_VERSION,
+        code_version=code_version(__name__, "affordgen_ops.canonical_store"),
         check_specs=checks,
         description=f"{category} meshes brought to the canonical frame: pose by PCA and geometric cues, "
-        "metric scale by unit detection. Files under <storage>/canonical_meshes/" + category + "/<mesh>.",
+        f"metric scale by unit detection. Files under `storage/{STAGE}/{category}/MESH/` (MESH: the partition "
+        f"key, from the file name in `data/meshes/{category}/`).",
     )
     def canonical_meshes(
         context: dg.AssetExecutionContext,

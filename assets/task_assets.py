@@ -8,6 +8,7 @@ no other task's, and a new mesh recomputes only its own partition.
 """
 
 import json
+import shutil
 from pathlib import Path
 
 import dagster as dg
@@ -29,13 +30,15 @@ from affordgen_ops.task_source import (
     prepare_task_source,
     read_task_source,
     record_task_demos,
+    source_demo_paths,
     source_entry,
     task_spec,
 )
+from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
-from pipelines.partitions import mesh_partitions
-from pipelines.resources import MeshLibrary, StorageRoot
+from assets.partitions import mesh_partitions
+from assets.resources import MeshLibrary, StorageRoot
 
 SOURCE_STAGE = "source_demos"
 CORRESPONDENCE_STAGE = "keypoint_correspondences"
@@ -45,23 +48,30 @@ task_partitions = dg.StaticPartitionsDefinition(list(TASKS))
 class SourceDemosConfig(dg.Config):
     """Which library mesh is the task's source, and how many expert episodes to record on it.
 
-    ``episodes = 0`` (the default) prepares the source mesh and points only, without the simulator;
-    ``episodes >= 1`` records the expert on it (a cross-category task records its source task's
-    expert: mug-pour replays a teapot-pour demonstration, as in the paper).
+    ``episodes = 0`` (the default) prepares the source mesh and points and records nothing: demonstrations
+    recorded before stay (never deleted by a default). ``episodes >= 1`` records that many expert episodes
+    anew (a cross-category task records its source task's expert: mug-pour replays a teapot-pour
+    demonstration, as in the paper); ``<task>/trajectories`` needs at least one.
     """
 
     source_key: str = ""
     episodes: int = 0
     seed: int = 0
+    #: render the camera's point clouds into the demonstrations (generation does not read them; minutes
+    #: per episode on the software Vulkan device)
+    point_clouds: bool = True
 
 
 @dg.asset(
     key=SOURCE_STAGE,
     partitions_def=task_partitions,
     group_name="sources",
-    code_version="2",
+    code_version=code_version(__name__, "affordgen_ops.task_source", "affordgen_ops.experts"),
     description="Each task's source: its source mesh in canonical pose, the annotated affording and function "
-    "points, and the recorded source demonstrations. Files under <storage>/source_demos/<task>/.",
+    "points, and the recorded source demonstrations. Files under `storage/source_demos/TASK/`.\n\n"
+    "**Before generating:** `TASK/trajectories` replays these demonstrations, so materialise this "
+    "partition once with config `episodes: 3` (or `affordgen pipeline demo`); with the default "
+    "`episodes: 0` it records none and keeps those recorded before.",
 )
 def source_demos(
     context: dg.AssetExecutionContext, config: SourceDemosConfig, mesh_library: MeshLibrary, storage: StorageRoot
@@ -70,9 +80,14 @@ def source_demos(
     out_dir = storage.stage_dir(SOURCE_STAGE, task.name)
     try:
         entry = source_entry(task, mesh_library.path, config.source_key or None)
+        previous = _recorded_source(out_dir)
         with atomic_directory(out_dir) as tmp:  # the whole source, or nothing (the previous one stays)
             prepared = prepare_task_source(task, entry, tmp)
-            recorded = record_task_demos(prepared, tmp, config.episodes, config.seed, context.log.info)
+            if config.episodes <= 0 and previous is not None:
+                recorded = _keep_recorded_demos(task, out_dir, previous, prepared, tmp, context.log.info)
+            else:
+                recorded = record_task_demos(prepared, tmp, config.episodes, config.seed, context.log.info,
+                                             point_cloud=config.point_clouds)
         source = read_task_source(out_dir)
     except AffordGenError as exc:
         context.log.error(str(exc))
@@ -89,11 +104,46 @@ def source_demos(
             "preview": png_markdown(png, f"{task.name} source"),
             "source_task": task.source_task,
             "episodes": recorded.get("num_episodes", 0),
+            "episodes_kept": bool(recorded.get("kept", False)),
             "expert_success_rate": float(recorded.get("success_rate", 0.0)),
             "source_demo": dg.MetadataValue.path(str(out_dir / DEMOS_DIR / demo_name) if demo_name else "none"),
+            "next_step": dg.MetadataValue.md(
+                f"{recorded.get('num_episodes', 0)} demonstration(s): `{task.key_prefix}/trajectories` can run."
+                if demo_name else
+                f"**No demonstration recorded**: `{task.key_prefix}/trajectories` cannot run until this partition "
+                "is materialised with config `episodes: 3`."),
         },
         data_version=dg.DataVersion(source.canonical.summary["content_hash"][:16]),
     )
+
+
+def _recorded_source(out_dir: Path) -> tuple[str | None, list[Path]] | None:
+    """(source mesh content hash, recorded demonstrations) already in ``out_dir``, if it has demonstrations;
+    the hash is None for demonstrations without a source record (``affordgen demo record`` wrote them)."""
+    demos = source_demo_paths(out_dir)
+    if not demos:
+        return None
+    try:
+        return read_task_source(out_dir).canonical.summary["content_hash"], demos
+    except AffordGenError:
+        return None, demos
+
+
+def _keep_recorded_demos(task: TaskSpec, out_dir: Path, previous: tuple[str | None, list[Path]], prepared,
+                         tmp: Path, log) -> dict:
+    """``episodes = 0`` never deletes demonstrations: the recorded ones move into the new source unchanged, as
+    long as they were recorded on the same source mesh (else one line says how to record new ones)."""
+    content_hash, demos = previous
+    if content_hash is not None and prepared.canonical.summary["content_hash"] != content_hash:
+        raise AffordGenError(
+            f"{out_dir / DEMOS_DIR}: the source mesh of {task.name} changed since its {len(demos)} demonstration(s) "
+            "were recorded; materialise source_demos with config episodes >= 1 to record new ones "
+            "(or delete that folder to drop them)")
+    (tmp / DEMOS_DIR).mkdir(parents=True, exist_ok=True)
+    for demo in demos:
+        shutil.copy2(demo, tmp / DEMOS_DIR / demo.name)
+    log(f"kept the {len(demos)} recorded demonstration(s) of {task.name} (config episodes = 0 records none)")
+    return {"num_episodes": len(demos), "kept": True, "source_demo": str(demos[0])}
 
 
 class CorrespondenceRunConfig(dg.Config):
@@ -137,13 +187,17 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
         key=[task.key_prefix, CORRESPONDENCE_STAGE],
         partitions_def=mesh_partitions(task.category),
         group_name=task.key_prefix,
-        code_version=correspondence_code_version(task.source_category, task.category),
+        # the placement's own version (a change to one placement marks stale only what it places) + the code's
+        code_version=f"{correspondence_code_version(task.source_category, task.category)}-"
+                     f"{code_version(__name__, 'affordgen_ops.correspondence')}",
         deps=[
             dg.AssetDep(canonical_asset_key(task.category)),
             dg.AssetDep(SOURCE_STAGE, partition_mapping=dg.SpecificPartitionsPartitionMapping([task.name])),
         ],
         description=f"The {task.name} source's {task.source_affording_point}/{task.source_function_point} carried "
-        f"onto each {task.category} mesh by multi-view rendering and feature matching.",
+        f"onto each {task.category} mesh by multi-view rendering and feature matching. Files under "
+        f"`storage/{CORRESPONDENCE_STAGE}/{task.key_prefix}/MESH/`.\n\n**Needs first:** `{task.category}/"
+        f"{CANONICAL_STAGE}` for the mesh and the `{task.name}` partition of `{SOURCE_STAGE}`.",
     )
     def keypoint_correspondences(
         context: dg.AssetExecutionContext, config: CorrespondenceRunConfig, storage: StorageRoot

@@ -24,11 +24,12 @@ from affordgen_ops.canonical_store import read_canonical
 from affordgen_ops.conventions import TaskSpec
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.storage import atomic_directory
+from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
+from assets.partitions import mesh_partitions
+from assets.resources import StorageRoot
 from assets.task_assets import CORRESPONDENCE_STAGE, SOURCE_STAGE
-from pipelines.partitions import mesh_partitions
-from pipelines.resources import StorageRoot
 
 TRAJECTORIES_STAGE = "trajectories"
 PARQUET_NAME = "trajectories.parquet"
@@ -95,13 +96,13 @@ def outcomes_png(summary) -> bytes:
 
 
 def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
-    from affordgen_ops.trajectories.generate import GENERATION_VERSION
+    from affordgen_ops.trajectories.generate import GENERATION_MODULES
 
     @dg.asset(
         key=trajectories_asset_key(task),
         partitions_def=mesh_partitions(task.category),
         group_name=task.key_prefix,
-        code_version=GENERATION_VERSION,
+        code_version=code_version(__name__, *GENERATION_MODULES),
         deps=[
             dg.AssetDep(canonical_asset_key(task.category)),
             dg.AssetDep(dg.AssetKey([task.key_prefix, CORRESPONDENCE_STAGE])),
@@ -110,7 +111,10 @@ def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
         description=f"{task.name} demonstrations on each {task.category} mesh: the source demonstration replayed "
         f"through the mesh's transferred {task.affording_point}/{task.function_point} at random poses, planned "
         f"transitions, every trajectory run in the simulator; successes and failures (with their reasons) in "
-        f"one parquet per mesh under <storage>/{TRAJECTORIES_STAGE}/{task.key_prefix}/<mesh>/.",
+        f"one parquet per mesh under `storage/{TRAJECTORIES_STAGE}/{task.key_prefix}/MESH/`.\n\n"
+        f"**Needs first:** a recorded source demonstration: materialise the `{task.name}` partition of "
+        f"`{SOURCE_STAGE}` with config `episodes: 3` (its default, 0, records none), and this mesh's "
+        f"`{task.key_prefix}/{CORRESPONDENCE_STAGE}`. `affordgen pipeline demo` does both.",
     )
     def trajectories(
         context: dg.AssetExecutionContext, config: TrajectoriesConfig, storage: StorageRoot

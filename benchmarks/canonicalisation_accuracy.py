@@ -159,7 +159,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0, help="library seed (meshes and raw poses)")
     parser.add_argument("--categories", nargs="+", default=list(CATEGORIES), choices=CATEGORIES)
     parser.add_argument("--styles", nargs="+", default=list(RAW_STYLES), choices=RAW_STYLES)
-    parser.add_argument("--real-dir", type=Path, default=REPO_ROOT.parent / "shared" / "real_meshes")
+    parser.add_argument("--real-dir", type=Path, default=REPO_ROOT / "data" / "real_meshes")
     parser.add_argument("--images", type=Path, default=REPO_ROOT / "docs" / "images",
                         help="where the real meshes' pictures go (docs/images/real_<name>.png)")
     parser.add_argument("--no-real", action="store_true", help="skip the real meshes")

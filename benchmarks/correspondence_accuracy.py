@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from affordgen_ops import correspondence as corr
 from affordgen_ops.conventions import KEYPOINTS, TASKS, default_source_key
-from affordgen_ops.features import Dinov2Backend, FeatureMaps, bundled_state_dict
+from affordgen_ops.correspondence.features import Dinov2Backend, FeatureMaps, bundled_state_dict
 from affordgen_ops.meshes.generators import generate
 from affordgen_ops.sidecar import transform_points
 

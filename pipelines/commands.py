@@ -8,15 +8,13 @@ code version, and is newer than the materialisations of the parents it reads.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from affordgen_ops.conventions import CATEGORIES, TASKS
+from affordgen_ops.conventions import TASKS
 
 if TYPE_CHECKING:
     import dagster as dg
@@ -65,33 +63,41 @@ class Freshness:
         self.instance = instance
         self.graph = defs.resolve_asset_graph()
 
-    def _latest(self, key: dg.AssetKey, partition: str) -> dg.EventLogRecord | None:
+    def _latest(self, key: dg.AssetKey, partition: str | None) -> dg.EventLogRecord | None:
         import dagster as dg
 
         records = self.instance.fetch_materializations(
-            dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition]), limit=1
+            dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None), limit=1
         ).records
         return records[0] if records else None
 
-    def _parent_partitions(self, key: dg.AssetKey, partition: str) -> list[tuple[dg.AssetKey, str]]:
+    def _parent_partitions(self, key: dg.AssetKey, partition: str | None) -> list[tuple[dg.AssetKey, str | None]]:
+        """The parents' partitions a partition reads: the same key under the same partitions, its own task's
+        partition of ``source_demos``, else (another partitioning) any partition of the parent."""
         node = self.graph.get(key)
-        parents = []
+        tasks = {t.key_prefix: t.name for t in TASKS.values()}
+        parents: list[tuple[dg.AssetKey, str | None]] = []
         for parent in node.parent_keys:
             parent_def = self.graph.get(parent).partitions_def
-            if parent_def == node.partitions_def:
+            if parent_def is not None and parent_def == node.partitions_def:
                 parents.append((parent, partition))
-            else:  # a task asset reading its own task's partition of source_demos
-                parents.append((parent, next(t for t in TASKS if TASKS[t].key_prefix == key.path[0])))
+            elif parent.path == ["source_demos"] and key.path[0] in tasks:
+                parents.append((parent, tasks[key.path[0]]))
+            else:
+                parents.append((parent, None))
         return parents
 
-    def is_up_to_date(self, key: dg.AssetKey, partition: str, content_hash: str) -> bool:
+    def is_up_to_date(self, key: dg.AssetKey, partition: str | None, content_hash: str | None) -> bool:
+        """Materialised from the same input (``content_hash``, when given), by the same code version, and
+        after its parents' latest materialisations."""
         record = self._latest(key, partition)
         if record is None:
             return False
         materialization = record.asset_materialization
-        recorded = materialization.metadata.get("content_hash")
-        if recorded is None or recorded.value != content_hash:
-            return False
+        if content_hash is not None:
+            recorded = materialization.metadata.get("content_hash")
+            if recorded is None or recorded.value != content_hash:
+                return False
         tags = materialization.tags or {}
         if tags.get("dagster/code_version", self.graph.get(key).code_version) != self.graph.get(key).code_version:
             return False
@@ -102,7 +108,8 @@ class Freshness:
         return True
 
 
-def _failure_line(result: dg.ExecuteInProcessResult) -> str:
+def failure_line(result: dg.ExecutionResult) -> str:
+    """The one line a failed run ends with: the step's ``dg.Failure`` description, else the error's last line."""
     for event in result.all_events:
         if event.is_step_failure and event.step_failure_data and event.step_failure_data.error:
             user_message = event.step_failure_data.user_failure_data
@@ -112,19 +119,70 @@ def _failure_line(result: dg.ExecuteInProcessResult) -> str:
     return "run failed"
 
 
-def _execute(job: dg.JobDefinition, partition: str, instance: dg.DagsterInstance, selection: list[dg.AssetKey],
+_failure_line = failure_line  # the name the tests knew
+
+
+def code_location_origin():
+    """The code location as ``dagster dev`` loads it from ``workspace.yaml`` (location ``affordgen``).
+
+    Runs created with it carry the same repository label (``__repository__@affordgen``) as runs launched
+    from the UI, so they show on the job's page and the Overview and re-execute from there.
+    """
+    from dagster._core.workspace.load import location_origins_from_yaml_paths
+
+    (origin,) = location_origins_from_yaml_paths([str(PROJECT_ROOT / "workspace.yaml")])
+    return origin
+
+
+def launch_job_run(job_name: str, partition: str, instance: dg.DagsterInstance,
+                   asset_selection: list[dg.AssetKey] | None = None, run_config: dict | None = None,
+                   tags: dict[str, str] | None = None) -> dg.ExecutionResult:
+    """Run one partition of a job of the code location, as an ordinary run of that job, and wait for it.
+
+    The job is reconstructed from ``pipelines.definitions`` (so the multiprocess executor can run its
+    steps in child processes), and the run records the code location's origin, like a run the UI
+    launches. ``asset_selection`` runs a subset; None runs every asset of the job.
+    """
+    from dagster._core.definitions.reconstruct import ReconstructableJob, ReconstructableRepository
+    from dagster._core.definitions.repository_definition import SINGLETON_REPOSITORY_NAME
+    from dagster._core.execution.api import execute_run
+    from dagster._core.remote_origin import RemoteJobOrigin, RemoteRepositoryOrigin
+
+    # Dagster keeps the last job definition it reconstructed in a process-wide one-entry cache; a process
+    # that rebuilt ``pipelines.definitions.defs`` since (a notebook, the tests) must not get the old one.
+    ReconstructableJob.get_definition.cache_clear()
+    ReconstructableJob.get_repository_definition.cache_clear()
+    recon_job = ReconstructableRepository.for_module(
+        "pipelines.definitions", "defs", str(PROJECT_ROOT)).get_reconstructable_job(job_name)
+    job_def = recon_job.get_definition()
+    selection = frozenset(asset_selection) if asset_selection else None
+    if selection is not None and selection == frozenset(job_def.asset_layer.executable_asset_keys):
+        selection = None  # the whole job: the run's snapshot is the job's own
+    if selection is not None:
+        recon_job = recon_job.get_subset(asset_selection=selection)
+    repository = RemoteRepositoryOrigin(code_location_origin(), SINGLETON_REPOSITORY_NAME)
+    run = instance.create_run_for_job(
+        job_def=job_def,
+        run_config=run_config,
+        tags={**job_def.get_tags_for_partition_key(partition, selection), **(tags or {})},
+        asset_selection=selection,
+        remote_job_origin=RemoteJobOrigin(repository, job_name),
+        job_code_origin=recon_job.get_python_origin(),
+    )
+    return execute_run(recon_job, run, instance, raise_on_error=False)
+
+
+def _execute(job_name: str, partition: str, instance: dg.DagsterInstance, selection: list[dg.AssetKey],
              label: str, summary: RunSummary, log_level: str, ops_config: dict | None = None) -> None:
     run_config: dict = {"loggers": {"console": {"config": {"log_level": log_level}}}}
     if ops_config:
         run_config["ops"] = ops_config
-    result = job.execute_in_process(
-        partition_key=partition, instance=instance, asset_selection=selection, raise_on_error=False,
-        run_config=run_config,
-    )
+    result = launch_job_run(job_name, partition, instance, selection, run_config,
+                            tags={"affordgen/launched_by": "affordgen pipeline run"})
     if result.success:
         summary.succeeded.append(label)
     else:
-        summary.failed.append((label, _failure_line(result)))
+        summary.failed.append((label, failure_line(result)))
 
 
 def run_pipeline(categories: list[str], tasks: list[str] | None = None, force: bool = False,
@@ -158,66 +216,20 @@ def run_pipeline(categories: list[str], tasks: list[str] | None = None, force: b
         label = f"{category}/{key}" if category else f"source_demos/{key}"
         bar.set_postfix_str(label)
         if category is None:
-            job = defs.resolve_job_def(SOURCE_JOB)
+            job_name = SOURCE_JOB
             try:
                 digest = entry_hash(source_entry(TASKS[key], library))
             except Exception as exc:  # a missing source is reported by the run itself
                 digest = f"missing: {exc}"
         else:
-            job = defs.resolve_job_def(category_job_name(category))
+            job_name = category_job_name(category)
             digest = entry_hash(resolve_key(library, category, key))
+        job = defs.resolve_job_def(job_name)
         asset_keys = sorted(k for k in job.asset_layer.executable_asset_keys
                             if category is None or k.path[0] == category or k.path[0] in prefixes)
         if not force and all(freshness.is_up_to_date(k, key, digest) for k in asset_keys):
             summary.skipped.append(label)
             continue
         ops_config = {"source_demos": {"config": {"episodes": source_episodes}}} if category is None else None
-        _execute(job, key, instance, asset_keys, label, summary, log_level, ops_config)
+        _execute(job_name, key, instance, asset_keys, label, summary, log_level, ops_config)
     return summary
-
-
-def _cmd_sync(args: argparse.Namespace) -> int:
-    ensure_dagster_home()
-    import dagster as dg
-
-    from pipelines.definitions import defs
-
-    keys = sync_partitions(dg.DagsterInstance.get(), Path(defs.resources["mesh_library"].root), args.category)
-    for category, category_keys in keys.items():
-        print(f"{category}: {len(category_keys)} partitions")
-    return 0
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    start = time.monotonic()
-    summary = run_pipeline(args.category, tasks=args.task, force=args.force, progress=not args.no_progress,
-                           log_level="INFO" if args.verbose else "CRITICAL", source_episodes=args.source_episodes)
-    elapsed = time.monotonic() - start
-    print(
-        f"materialised {len(summary.succeeded)}, up to date {len(summary.skipped)}, "
-        f"failed {len(summary.failed)} partitions in {elapsed:.1f} s (DAGSTER_HOME={os.environ['DAGSTER_HOME']})"
-    )
-    for name, line in summary.failed:
-        print(f"  failed {name}: {line}", file=sys.stderr)
-    return 1 if summary.failed else 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("pipeline", help="run the Dagster pipeline on the mesh library")
-    commands = parser.add_subparsers(dest="pipeline_command", required=True)
-    categories = {"nargs": "*", "default": list(CATEGORIES), "choices": list(CATEGORIES), "metavar": "CATEGORY"}
-
-    sync = commands.add_parser("sync", help="register a partition for every mesh file")
-    sync.add_argument("--category", **categories)
-    sync.set_defaults(func=_cmd_sync)
-
-    run = commands.add_parser("run", help="materialise every partition (skipping up-to-date ones)")
-    run.add_argument("--category", **categories)
-    run.add_argument("--task", nargs="*", choices=list(TASKS), default=None,
-                     help="limit the per-task stages to these tasks (default: every task of the categories)")
-    run.add_argument("--force", action="store_true", help="re-run partitions that are up to date")
-    run.add_argument("--no-progress", action="store_true", help="no progress bar")
-    run.add_argument("--source-episodes", type=int, default=0,
-                     help="expert episodes to record per task source (0: source mesh and points only)")
-    run.add_argument("--verbose", action="store_true", help="print the runs' INFO logs too")
-    run.set_defaults(func=_cmd_run)

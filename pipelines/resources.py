@@ -1,4 +1,4 @@
-"""Resources: where the mesh library and the large outputs live, chosen per deployment.
+"""The deployment: which folders the resources point at and which executor runs the steps.
 
 ``AFFORDGEN_DEPLOYMENT`` picks the deployment (``local``, the default, or ``ci``); the folders come
 from ``AFFORDGEN_MESH_LIBRARY`` and ``AFFORDGEN_STORAGE_ROOT`` when set, else from the project.
@@ -9,36 +9,12 @@ not in code.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import dagster as dg
 
-from affordgen_ops.conventions import BUNDLED_MESH_LIBRARY, stage_dir
-from affordgen_ops.meshes.catalog import MeshEntry, resolve_key
+from assets.resources import PROJECT_ROOT, MeshLibrary, StorageRoot
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-
-
-class MeshLibrary(dg.ConfigurableResource):
-    """The folder of mesh files, one sub-folder per category."""
-
-    root: str = str(PROJECT_ROOT / BUNDLED_MESH_LIBRARY)
-
-    @property
-    def path(self) -> Path:
-        return Path(self.root)
-
-    def resolve(self, category: str, partition_key: str) -> MeshEntry:
-        return resolve_key(self.path, category, partition_key)
-
-
-class StorageRoot(dg.ConfigurableResource):
-    """Root folder of every large output (meshes, parquet, MCAP, checkpoints), laid out by stage."""
-
-    root: str = str(PROJECT_ROOT / "storage")
-
-    def stage_dir(self, stage: str, scope: str, partition_key: str | None = None) -> Path:
-        return stage_dir(self.root, stage, scope, partition_key)
+__all__ = ["PROJECT_ROOT", "MeshLibrary", "StorageRoot", "default_executor", "default_resources", "deployment"]
 
 
 def deployment() -> str:
@@ -55,7 +31,12 @@ def default_resources() -> dict[str, dg.ConfigurableResource]:
 
 
 def default_executor() -> dg.ExecutorDefinition:
-    """Multiprocess locally (one step per core); in-process in CI, where runs are small."""
-    if deployment() == "ci":
+    """Multiprocess locally (one step per core); in-process in CI, where runs are small.
+
+    ``AFFORDGEN_EXECUTOR=in_process`` runs the steps in the launching process whatever the deployment:
+    ``affordgen pipeline demo`` sets it, since its many small runs would otherwise each start a Python
+    process per step (seconds each) and load the feature model again in every one.
+    """
+    if deployment() == "ci" or os.environ.get("AFFORDGEN_EXECUTOR") == "in_process":
         return dg.in_process_executor
     return dg.multiprocess_executor.configured({"max_concurrent": max(1, (os.cpu_count() or 2))})

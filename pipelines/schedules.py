@@ -8,7 +8,7 @@ the run key carries the tick's date, so each week's runs are requested once.
 import dagster as dg
 from dagster._core.definitions.unresolved_asset_job_definition import UnresolvedAssetJobDefinition
 
-from pipelines.partitions import mesh_partitions
+from assets.partitions import mesh_partitions
 
 
 def build_regenerate_schedule(category: str, job: UnresolvedAssetJobDefinition) -> dg.ScheduleDefinition:

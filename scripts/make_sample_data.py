@@ -5,8 +5,14 @@ Five meshes per manipulated category (one of them the category's designated sour
 shape (shoe_000 left, shoe_001 right, ...). Every file is in a random raw pose with a ground-truth
 sidecar. Deterministic: running it again rewrites byte-identical files.
 
-    .venv/bin/python scripts/make_sample_data.py            # data/meshes + docs/images/mesh_library.png
-    .venv/bin/python scripts/make_sample_data.py --no-sheet
+It also writes the manipulated meshes' CoACD collision hulls, ``data/collision/<category>/<key>.coacd.ply``,
+made from each mesh's canonical form exactly as the pipeline makes it (``canonical_store``), so
+simulating a bundled mesh needs no CoACD run (``affordgen_ops.sim.convex``; minutes per mesh). A file
+whose header already names that canonical mesh's hash and the current parameters is kept
+(``--force-collision`` recomputes it; CoACD with a fixed seed gives the same bytes).
+
+    .venv/bin/python scripts/make_sample_data.py            # data/meshes, the contact sheet, data/collision
+    .venv/bin/python scripts/make_sample_data.py --no-sheet --no-collision
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ COUNTS = {**dict.fromkeys(MANIPULATED_CATEGORIES, 5), **dict.fromkeys(GOAL_CATEG
 #: Viewing direction per category for the contact sheet: (elevation, azimuth) in degrees.
 VIEWS = {"knife": (70.0, -90.0), "saw": (70.0, -90.0), "shoe_rack": (20.0, -70.0)}
 SHEET = ROOT / "docs" / "images" / "mesh_library.png"
+COLLISION_DIR = Path("data") / "collision"
 
 
 def write_samples(root: Path) -> list[tuple[str, list[Path]]]:
@@ -111,11 +118,53 @@ def contact_sheet(columns: int = 5) -> bytes:
     return buffer.getvalue()
 
 
+def write_collision(root: Path, force: bool = False) -> list[tuple[str, str, str]]:
+    """Each bundled manipulated mesh's decomposition, from its canonical mesh as the pipeline writes it."""
+    import hashlib
+    import tempfile
+    import time
+
+    from affordgen_ops.canonical_store import canonicalise_entry
+    from affordgen_ops.conventions import source_keys
+    from affordgen_ops.meshes.catalog import list_meshes
+    from affordgen_ops.sim.convex import CACHE_SUFFIX, DEFAULT_DECOMPOSITION, decomposition_ply
+
+    def demo_first(entry) -> tuple[int, str, str]:
+        """The sources and the first meshes `make demo` simulates come first (4 mugs: its policy task's)."""
+        others = [e.key for e in entries[entry.category] if e.key not in source_keys(entry.category)]
+        early = entry.key in source_keys(entry.category) or entry.key in others[: 4 if entry.category == "mug" else 2]
+        return (0 if early else 1, entry.category, entry.key)
+
+    entries = {c: list_meshes(root / BUNDLED_MESH_LIBRARY, c) for c in MANIPULATED_CATEGORIES}
+    done = []
+    for entry in sorted((e for es in entries.values() for e in es), key=demo_first):
+        target = root / COLLISION_DIR / entry.category / f"{entry.key}{CACHE_SUFFIX}"
+        with tempfile.TemporaryDirectory() as tmp:
+            mesh_path = canonicalise_entry(entry, Path(tmp) / "canonical").mesh_path
+            header = DEFAULT_DECOMPOSITION.header(hashlib.sha256(mesh_path.read_bytes()).hexdigest())
+            if not force and target.exists() and f"comment {header}\n".encode() in target.read_bytes()[:4096]:
+                done.append((entry.category, entry.key, "kept"))
+                continue
+            start = time.monotonic()
+            data = decomposition_ply(mesh_path)
+        write_bytes_atomic(target, data)
+        target.chmod(0o644)
+        done.append((entry.category, entry.key, f"{time.monotonic() - start:.1f} s"))
+        print(f"collision {entry.category}/{entry.key}: {done[-1][2]}", flush=True)
+    return done
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=ROOT, help="repository root to write into")
     parser.add_argument("--no-sheet", action="store_true", help="skip docs/images/mesh_library.png")
+    parser.add_argument("--no-collision", action="store_true", help="skip data/collision (CoACD: minutes per mesh)")
+    parser.add_argument("--force-collision", action="store_true", help="recompute every data/collision file")
+    parser.add_argument("--collision-only", action="store_true", help="only data/collision (meshes as they are)")
     args = parser.parse_args()
+    if args.collision_only:
+        write_collision(args.root, force=args.force_collision)
+        return 0
     written = write_samples(args.root)
     total = 0
     print("| category | files | bytes |")
@@ -130,6 +179,8 @@ def main() -> int:
         write_bytes_atomic(target, contact_sheet())
         target.chmod(0o644)
         print(f"contact sheet: {target}")
+    if not args.no_collision:
+        write_collision(args.root, force=args.force_collision)
     return 0
 
 

@@ -8,13 +8,14 @@
 # Steps (see docs/install.md, "Install and dependencies"):
 #   1. System packages (libusb-1.0-0 for open3d; python3.11 + venv and a compiler where they are missing):
 #      installed with apt-get as root (or sudo -n); otherwise print the exact command and exit 1.
-#   2. .venv: torch==2.13.0 first and by itself (an unpinned torch pulls multi-GB CUDA builds), then
-#      everything pinned in requirements/lock.txt, then the project editable (`pip install -e . --no-deps`).
-#      A venv that already holds every pin (e.g. one made by hand from lock.txt) is only verified.
+#   2. .venv: exactly the lock -- `pip install --require-hashes --no-deps -r requirements/lock.txt` (every
+#      transitive package pinned with its hashes by scripts/lock.sh; torch is the CPU build from pip's
+#      find-links), then requirements/no-deps.txt the same way, then the project editable
+#      (`pip install -e . --no-deps`). A venv that already holds every pin is only verified.
 #   3. Guard: numpy must be < 2 (mplib 0.1.1 segfaults with numpy 2 and `pip check` does not notice).
 #   4. Vulkan for SAPIEN: scripts/setup_vulkan.sh (a GPU's own driver, else Mesa lavapipe into .vulkan/).
 #   5. .dagster_home/dagster.yaml (SQLite storage, telemetry off) if missing.
-# The stamp $VENV/.affordgen-setup holds the hash of requirements/lock.txt + pyproject.toml; .vulkan/stamp
+# The stamp $VENV/.affordgen-setup holds the hash of requirements/*.txt + pyproject.toml; .vulkan/stamp
 # a hash of the host name, SAPIEN's version and setup_vulkan.sh. When both match (and a 0.5 s check finds every pin still installed), nothing is installed
 # or probed again.
 set -euo pipefail
@@ -26,9 +27,9 @@ case "$VENV" in /*) ;; *) VENV="$ROOT/$VENV" ;; esac
 export VENV
 PY="$VENV/bin/python"
 LOCK="$ROOT/requirements/lock.txt"
+NODEPS_LOCK="$ROOT/requirements/no-deps.txt"
 STAMP="$VENV/.affordgen-setup"
 VK_STAMP="$ROOT/.vulkan/stamp"
-TORCH_PIN="torch==2.13.0"
 FORCE=0
 [ "${1:-}" = "--force" ] && FORCE=1
 export PIP_DISABLE_PIP_VERSION_CHECK=1 DEBIAN_FRONTEND=noninteractive
@@ -37,8 +38,8 @@ T0=$(date +%s)
 log() { echo "[setup +$(($(date +%s) - T0))s] $*" >&2; }
 die() { echo "[setup] ERROR: $*" >&2; exit 1; }
 
-[ -f "$LOCK" ] || die "requirements/lock.txt is missing"
-KEY="$(sha256sum requirements/lock.txt pyproject.toml | sha256sum | cut -c1-16)"
+[ -f "$LOCK" ] && [ -f "$NODEPS_LOCK" ] || die "requirements/lock.txt or requirements/no-deps.txt is missing (make lock)"
+KEY="$(sha256sum requirements/lock.txt requirements/no-deps.txt pyproject.toml | sha256sum | cut -c1-16)"
 # The Vulkan probe depends on the machine, SAPIEN's version and setup_vulkan.sh, not on the rest of the lock.
 vulkan_key() {
     local sapien
@@ -70,16 +71,19 @@ from importlib import metadata
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
-lock, root = Path(sys.argv[1]), Path(sys.argv[2]).resolve()
+locks, root = [Path(p) for p in sys.argv[1].split(":")], Path(sys.argv[2]).resolve()
 try:
     from packaging.requirements import Requirement
 except ImportError:  # a bare venv: pip always carries packaging
     from pip._vendor.packaging.requirements import Requirement
 problems = []
-for raw in lock.read_text().splitlines():
-    line = raw.split("#", 1)[0].strip()
-    if not line or line.startswith("-"):
-        continue
+def entries(path):  # "name==1.0 ; marker \\ --hash=... \\ --hash=..." with "# via" comment lines
+    text = path.read_text().replace("\\\n", " ")
+    for raw in text.splitlines():
+        line = raw.split(" --hash", 1)[0].split("#", 1)[0].strip()
+        if line and not line.startswith("-"):
+            yield line
+for line in (e for lock in locks for e in entries(lock)):
     req = Requirement(line)
     if req.marker is not None and not req.marker.evaluate():
         continue
@@ -89,7 +93,7 @@ for raw in lock.read_text().splitlines():
         problems.append(f"{req.name}: not installed")
         continue
     if req.specifier and not req.specifier.contains(version, prereleases=True):
-        problems.append(f"{req.name}: {version} installed, lock.txt says {req.specifier}")
+        problems.append(f"{req.name}: {version} installed, the lock says {req.specifier}")
 editable_here = False
 for dist in metadata.distributions(name="affordgen"):  # the source tree may hold a stale affordgen.egg-info too
     url = json.loads(dist.read_text("direct_url.json") or "{}")
@@ -123,19 +127,30 @@ quietly() {
     out="$("$@" 2>&1)" || rc=$?
     [ $rc -eq 0 ] || { echo "$out" >&2; return $rc; }
 }
-verify_venv() { "$PY" -P -c "$VERIFY_PY" "$LOCK" "$ROOT"; }  # -P: not the cwd on sys.path
+verify_venv() { "$PY" -P -c "$VERIFY_PY" "$LOCK:$NODEPS_LOCK" "$ROOT"; }  # -P: not the cwd on sys.path
 
-# Lines of lock.txt marked "# no-deps" are installed with --no-deps (their declared dependencies are
-# unwanted here); the rest go through pip's resolver together.
-lock_lines() {  # $1 = deps | nodeps
-    local want="$1" raw line
-    while IFS= read -r raw || [ -n "$raw" ]; do
-        line="${raw%%#*}"
-        line="${line#"${line%%[![:space:]]*}"}"; line="${line%"${line##*[![:space:]]}"}"
-        [ -n "$line" ] || continue
-        if [[ "$raw" =~ \#.*no-deps ]]; then [ "$want" = nodeps ] && echo "$line"
-        else [ "$want" = deps ] && echo "$line"; fi
-    done <"$LOCK"
+# Names of the packages the lock pins (lower case, "-" for "_" and ".").
+locked_names() {
+    sed -nE 's/^([A-Za-z0-9][A-Za-z0-9._-]*)==.*/\1/p' "$LOCK" | tr 'A-Z_.' 'a-z--'
+}
+
+# The venv's start-up hook (affordgen_ops/runtime_env.py): every process of the venv -- .venv/bin/python,
+# affordgen, dagster, dg, pytest -- finds the software Vulkan device and DAGSTER_HOME without sourcing
+# scripts/env.sh. Cheap and idempotent, so it runs on the fast path too.
+install_startup_hook() {
+    local site pth want
+    site="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" || return 1
+    pth="$site/affordgen_env.pth"
+    want='import affordgen_ops.runtime_env; affordgen_ops.runtime_env.configure()'
+    if [ -f "$ROOT/.vulkan/root/usr/share/vulkan/icd.d/lvp_icd.json" ]; then
+        "$PY" -P -c 'import sys; sys.path.insert(0, sys.argv[1]); from affordgen_ops.runtime_env import write_absolute_icd; write_absolute_icd()' "$ROOT" \
+            || die "could not write .vulkan/lvp_icd.json"
+    else
+        rm -f "$ROOT/.vulkan/lvp_icd.json"
+    fi
+    [ "$(cat "$pth" 2>/dev/null)" = "$want" ] && return 0
+    echo "$want" >"$pth.tmp" && mv "$pth.tmp" "$pth"
+    log "wrote $(basename "$pth") into the venv (Vulkan and DAGSTER_HOME without scripts/env.sh)"
 }
 
 ensure_dagster_home
@@ -147,6 +162,7 @@ if [ $FORCE -eq 0 ] && [ -x "$PY" ] && [ "$(cat "$STAMP" 2>/dev/null)" = "$KEY" 
     rc=0; out="$(verify_venv)" || rc=$?
     [ $rc -eq 20 ] && die "$out"
     if [ $rc -eq 0 ]; then
+        install_startup_hook
         log "up to date (stamp $KEY; $(cut -d' ' -f2 "$VK_STAMP") Vulkan)"
         exit 0
     fi
@@ -222,18 +238,9 @@ if [ $rc -eq 0 ] && [ $FORCE -eq 0 ]; then
     fi
 else
     [ -n "$out" ] && log "venv needs: $(echo "$out" | head -n 8 | paste -sd';' -)"
-    if ! "$PY" -c "import sys; from importlib.metadata import version; sys.exit(version('torch').split('+')[0] != '2.13.0')" 2>/dev/null; then
-        log "pip install $TORCH_PIN (first, alone)"
-        pip_install "$TORCH_PIN"
-    fi
-    mapfile -t DEPS < <(lock_lines deps)
-    mapfile -t NODEPS < <(lock_lines nodeps)
-    log "pip install ${#DEPS[@]} pinned requirements from requirements/lock.txt"
-    pip_install "${DEPS[@]}"
-    if [ ${#NODEPS[@]} -gt 0 ]; then
-        log "pip install --no-deps ${NODEPS[*]}"
-        pip_install --no-deps "${NODEPS[@]}"
-    fi
+    log "pip install --require-hashes --no-deps -r requirements/lock.txt ($(locked_names | wc -l) packages), then no-deps.txt"
+    pip_install --require-hashes --no-deps -r "$LOCK"
+    pip_install --require-hashes --no-deps -r "$NODEPS_LOCK"
     log "pip install -e . --no-deps"
     quietly pip_install -e . --no-deps
     rc=0; out="$(verify_venv)" || rc=$?
@@ -246,7 +253,7 @@ fi
 # about "# no-deps" packages (missing deps on purpose) or packages installed by hand only warn.
 if ! pc="$("$PY" -m pip check 2>&1)"; then
     declare -A PINNED=()
-    while IFS= read -r name; do PINNED[$name]=1; done < <(lock_lines deps | sed -E 's/[ ;<>=!~[].*//' | tr 'A-Z_.' 'a-z--')
+    while IFS= read -r name; do PINNED[$name]=1; done < <(locked_names)
     fatal=""
     while IFS= read -r l; do
         name="$(tr 'A-Z_.' 'a-z--' <<<"${l%% *}")"
@@ -255,6 +262,19 @@ if ! pc="$("$PY" -m pip check 2>&1)"; then
     [ -z "$fatal" ] || die "pip check found broken requirements of pinned packages:
 $fatal"
 fi
+
+# Packages in the venv that no lock names (installed by hand): a fresh setup would not have them.
+extra="$("$PY" -P - "$LOCK" "$NODEPS_LOCK" <<'PYEOF'
+import re, sys
+from importlib import metadata
+norm = lambda n: re.sub(r"[-_.]+", "-", n).lower()
+locked = {norm(m) for p in sys.argv[1:] for m in re.findall(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==", open(p).read(), re.M)}
+extra = sorted({f"{d.metadata['Name']} {d.version}" for d in metadata.distributions()
+                if norm(d.metadata["Name"]) not in locked | {"affordgen", "pip"}})
+print(", ".join(extra))
+PYEOF
+)"
+[ -z "$extra" ] || log "warning: installed but in no lock (add them to pyproject.toml and run make lock): $extra"
 
 echo "$KEY" >"$STAMP.tmp" && mv "$STAMP.tmp" "$STAMP"
 
@@ -265,4 +285,5 @@ if [ $FORCE -eq 1 ] || [ "$(cut -d' ' -f1 "$VK_STAMP" 2>/dev/null)" != "$VK_KEY"
     "$ROOT/scripts/setup_vulkan.sh" --stamp "$VK_KEY"
 fi
 
-log "done (stamp $KEY; $(cut -d' ' -f2 "$VK_STAMP") Vulkan). Run code with: source scripts/env.sh"
+install_startup_hook
+log "done (stamp $KEY; $(cut -d' ' -f2 "$VK_STAMP") Vulkan). Every .venv/bin/ command finds it by itself."

@@ -78,6 +78,7 @@ run_probe() {
 
 # The machine's own Vulkan: the environment without what scripts/env.sh adds for .vulkan/.
 probe_native() (
+    export AFFORDGEN_RUNTIME_ENV=0  # the venv's start-up hook would point SAPIEN at .vulkan/ otherwise
     if [[ "${VK_ICD_FILENAMES:-}" == "$VK"/* ]]; then unset VK_ICD_FILENAMES; fi
     local p out=""
     IFS=: read -ra parts <<<"${LD_LIBRARY_PATH:-}"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-REAL_MESHES = REPO_ROOT.parent / "shared" / "real_meshes"
+REAL_MESHES = REPO_ROOT / "data" / "real_meshes"  # provenance and licences: its README.md
 
 # Tests never touch the user's instance or storage.
 os.environ.setdefault("AFFORDGEN_DEPLOYMENT", "ci")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from affordgen_ops.anchor_fit import (
+from affordgen_ops.correspondence.anchors import (
     AnchorMatches,
     bounding_extremes,
     fuse,

@@ -14,6 +14,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from affordgen_cli import main
 from affordgen_ops.canonicalisation import (
     NOMINAL,
     CanonicalisationConfig,
@@ -24,7 +25,6 @@ from affordgen_ops.canonicalisation import (
     register_pose_estimator,
     rotation_error_deg,
 )
-from affordgen_ops.cli import main
 from affordgen_ops.conventions import SIZE_RANGES, SizeRange
 from affordgen_ops.meshes.generators import generate
 from affordgen_ops.meshes.io import load_mesh

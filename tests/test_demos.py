@@ -193,7 +193,7 @@ def test_tasks_know_their_points():
 
 # ------------------------------------------------------------------------------------------ command line
 def test_cli_import_and_show(tmp_path: Path, capsys):
-    from affordgen_ops.cli import main
+    from affordgen_cli import main
 
     src = write_demo(synthetic_demo(), tmp_path / "mine.mcap")
     notes = write_annotations(tmp_path, skill_segments=[[30, 44]])
@@ -207,7 +207,7 @@ def test_cli_import_and_show(tmp_path: Path, capsys):
 
 
 def test_cli_reports_bad_annotations_in_one_line(tmp_path: Path, capsys):
-    from affordgen_ops.cli import main
+    from affordgen_cli import main
 
     src = write_demo(synthetic_demo(), tmp_path / "mine.mcap")
     notes = write_annotations(tmp_path, skill_segments=[[5, 44]])

@@ -254,7 +254,7 @@ def test_generate_end_to_end(knife_source: Path, tmp_path: Path):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_cli_generate_json(knife_source: Path, tmp_path: Path, capsys):
-    from affordgen_ops.cli import main
+    from affordgen_cli import main
 
     storage = knife_source.parent.parent
     mesh = REPO / "data" / "meshes" / "knife" / "knife_001.obj"
@@ -270,7 +270,7 @@ def test_cli_generate_json(knife_source: Path, tmp_path: Path, capsys):
 
 
 def test_cli_refuses_a_missing_mesh(tmp_path: Path, capsys):
-    from affordgen_ops.cli import main
+    from affordgen_cli import main
 
     code = main(["generate", "--task", "mug-hang", "--mesh", str(tmp_path / "none.obj"), "--storage", str(tmp_path)])
     assert code == 2
@@ -281,7 +281,7 @@ def test_cli_refuses_a_missing_mesh(tmp_path: Path, capsys):
 @pytest.mark.slow
 def test_cli_a_bad_mesh_costs_only_itself(knife_source: Path, tmp_path: Path, capsys):
     """An unreadable file among good ones: one line naming it, the other mesh still generated, exit 1."""
-    from affordgen_ops.cli import main
+    from affordgen_cli import main
 
     storage = knife_source.parent.parent
     bad = tmp_path / "broken knife.obj"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from affordgen_ops.cli import main as cli_main
+from affordgen_cli import main as cli_main
 from affordgen_ops.conventions import CATEGORIES, KEYPOINTS, MANIPULATED_CATEGORIES, SIZE_RANGES
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.meshes.generators import FAMILIES, GeneratorError, generate, generate_from_params, sample_params

@@ -112,3 +112,55 @@ def test_dagster_cli_materialises_registered_partitions(project: Path) -> None:
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert (project / "storage" / "canonical_meshes" / "mug" / "mug_002" / "mesh.obj").exists()
+
+
+def test_cli_runs_are_ordinary_runs_of_the_code_location(project: Path) -> None:
+    """What the UI lists on a job's page and the Overview: runs of the code location's job, with its
+    origin (location ``affordgen``) and the job's own snapshot, so they re-execute from the UI."""
+    from pipelines.definitions import defs
+
+    summary = run_pipeline(["mug"], tasks=[], progress=False)
+    assert len(summary.succeeded) == 3 and not summary.failed
+    instance = dg.DagsterInstance.get()
+    runs = instance.get_runs(filters=dg.RunsFilter(job_name="mug_meshes_job"))
+    assert len(runs) == 3
+    labelled = instance.get_runs(filters=dg.RunsFilter(tags={".dagster/repository": "__repository__@affordgen"}))
+    assert {r.run_id for r in labelled} >= {r.run_id for r in runs}
+    job_snapshot_id = defs.resolve_job_def("mug_meshes_job").get_job_snapshot_id()
+    for run in runs:
+        assert run.remote_job_origin.location_name == "affordgen" and run.job_code_origin is not None
+        assert run.tags["dagster/partition"] in {"mug_000", "mug_001", "mug_002"}
+        # a subset of the job (no task asked for): its snapshot names the job's own as its parent, which is what
+        # the UI compares with the job it has loaded (no "may be a different version")
+        lineage = instance.get_job_snapshot(run.job_snapshot_id).lineage_snapshot
+        assert lineage is not None and lineage.parent_snapshot_id == job_snapshot_id
+
+
+def test_source_demos_with_zero_episodes_keeps_the_recorded_demonstrations(project: Path) -> None:
+    """The default (episodes = 0) never deletes recorded data: re-materialising the source keeps its demos."""
+    assert run_pipeline([], tasks=["mug-hang"], progress=False).succeeded == ["source_demos/mug-hang"]
+    demos = Path(os.environ["AFFORDGEN_STORAGE_ROOT"]) / "source_demos" / "mug-hang" / "demos"
+    demos.mkdir()
+    recorded = demos / "episode_0007.mcap"  # as `affordgen demo record` leaves it in the asset's folder
+    recorded.write_bytes(b"recorded bytes " + os.urandom(32))
+    content = recorded.read_bytes()
+    again = run_pipeline([], tasks=["mug-hang"], force=True, progress=False)
+    assert again.succeeded == ["source_demos/mug-hang"], again
+    assert recorded.read_bytes() == content
+    record = dg.DagsterInstance.get().fetch_materializations(
+        dg.AssetRecordsFilter(asset_key=dg.AssetKey("source_demos"), asset_partitions=["mug-hang"]), limit=1).records[0]
+    assert record.asset_materialization.metadata["episodes"].value == 1
+    assert record.asset_materialization.metadata["episodes_kept"].value is True
+
+
+def test_asset_descriptions_survive_the_uis_markdown() -> None:
+    """The UI renders descriptions as Markdown, where a bare ``<storage>`` or ``<mesh>`` is an HTML tag and
+    vanishes; placeholders belong inside backticks."""
+    import re
+
+    from pipelines.definitions import defs
+
+    outside_code = re.compile(r"`[^`]*`")
+    for asset in defs.resolve_asset_graph().asset_nodes:
+        text = outside_code.sub("", asset.description or "")
+        assert not re.search(r"<[A-Za-z][\w-]*>", text), f"{asset.key.to_user_string()}: {asset.description}"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from affordgen_ops.rendering import (
+from affordgen_ops.correspondence.rendering import (
     Camera,
     ViewRig,
     cameras_for,

@@ -111,3 +111,18 @@ def test_trajectories_asset_materialises_one_mesh(project: Path) -> None:
     assert "\n" not in line and "knife_999" in line
     assert not (storage / "trajectories" / "knife_cut" / "knife_999").exists()
     assert parquet.exists()
+
+
+def test_a_numerical_exception_of_the_planner_fails_its_attempt_only() -> None:
+    """mplib or TOPP-RA breaking down numerically on one pose is that attempt's failure, with its reason
+    (``generate`` records a ``PlanError`` per episode and goes on), not an exception out of the mesh."""
+    from affordgen_ops.trajectories.plan import PLANNING, PlanError, numerical_failure_is
+
+    with pytest.raises(PlanError) as caught, numerical_failure_is(PLANNING, "TOPP-RA time parameterisation"):
+        np.linalg.inv(np.zeros((3, 3)))  # singular: LinAlgError, as from a degenerate path
+    assert caught.value.reason == "planning"
+    assert "TOPP-RA time parameterisation failed numerically (LinAlgError: Singular matrix)" in caught.value.detail
+    with pytest.raises(PlanError, match="no IK"), numerical_failure_is(PLANNING, "x"):
+        raise PlanError("ik", "no IK")  # the planner's own verdicts pass through unchanged
+    with pytest.raises(KeyError), numerical_failure_is(PLANNING, "x"):
+        raise KeyError("a bug stays a bug")

@@ -81,6 +81,8 @@ def record_source_demos(
     point_cloud: bool = True,
     library: Path | None = None,
     camera=None,
+    min_successes: int = 0,
+    max_episodes: int = 0,
 ) -> dict[str, Any]:
     """Run the task's expert for ``episodes`` episodes (seeds ``seed``, ``seed + 1``, ...) and record them.
 
@@ -88,7 +90,9 @@ def record_source_demos(
     file in any frame with a sidecar (canonicalised on the way); neither: the category's source mesh.
     Every episode is written as ``episode_<seed>.mcap`` in ``out_dir`` (replaced as a whole) with its
     annotations; the summary (also ``summary.json``) names the first successful one as the source demo.
-    ``camera`` (a ``sim.camera.CameraSpec``) replaces the front camera's defaults.
+    ``camera`` (a ``sim.camera.CameraSpec``) replaces the front camera's defaults. With ``min_successes``,
+    episodes go on past ``episodes`` with the next seeds until that many succeeded or ``max_episodes`` ran:
+    an expert at 98 % still fails some seed, and one failed seed must not leave a task without a source.
     """
     from affordgen_ops.demos import DemoRecorder, annotate, write_demo
     from affordgen_ops.sim import make_env
@@ -112,8 +116,10 @@ def record_source_demos(
     results: list[EpisodeSummary] = []
     try:
         with atomic_directory(out_dir) as tmp:
-            for k in range(episodes):
+            k = 0
+            while k < episodes or (sum(r.success for r in results) < min_successes and k < max(episodes, max_episodes)):
                 s = seed + k
+                k += 1
                 recorder = DemoRecorder(env, point_cloud=point_cloud)
                 result = run_episode(env, s, on_step=recorder)
                 poses = [TablePose.from_matrix(m) for m in env.unwrapped.object_poses0]

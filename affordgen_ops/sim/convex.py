@@ -2,10 +2,14 @@
 
 PhysX simulates a dynamic body only as a union of convex hulls. One hull per mesh would fill a mug's
 handle hole and a bag's handle loop, so nothing could hang; CoACD splits the mesh into approximately
-convex parts that keep such holes open (about 11 mm free radius for a 25 mm hole, see
-/work/shared/notes/stack.md). It takes seconds per mesh, so the hulls are written next to the mesh as
+convex parts that keep such holes open (about 11 mm free radius for a 25 mm hole, measured in
+probes). It takes seconds to minutes per mesh, so the hulls are written next to the mesh as
 ``<mesh file>.coacd.ply`` -- the name and header SAPIEN's own builder uses -- with the mesh's hash and
 the parameters in the header: a changed mesh or changed parameters recompute, nothing else does.
+
+The bundled library's decompositions ship in ``data/collision/<category>/<key>.coacd.ply``
+(``scripts/make_sample_data.py`` regenerates them): a canonical mesh whose hash and parameters match
+one of them gets a copy of it instead of a CoACD run, so ``make demo`` spends no minutes on CoACD.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from dataclasses import asdict, dataclass
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +30,9 @@ CACHE_SUFFIX = ".coacd.ply"
 _HULL_ID = "hull"  # PLY face property naming the hull a triangle belongs to
 
 log = logging.getLogger(__name__)
+
+#: Decompositions shipped with the bundled library (found by header: mesh hash + parameters).
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "data" / "collision"
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,22 @@ def _split_hulls(path: Path) -> list[trimesh.Trimesh]:
     return [trimesh.Trimesh(p.vertices, p.faces, process=True) for p in parts if len(p.faces) >= 4]
 
 
+def _header_line(path: Path) -> bytes:
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    return next((line for line in head.split(b"\n") if line.startswith(b"comment affordgen-coacd ")), b"")
+
+
+@cache
+def _shipped_index(directory: Path) -> dict[bytes, Path]:
+    """Header line -> shipped decomposition file (a few dozen small reads, once per process)."""
+    return {_header_line(p): p for p in sorted(directory.glob("*/*" + CACHE_SUFFIX))} if directory.is_dir() else {}
+
+
+def _shipped_decomposition(header: str) -> Path | None:
+    return _shipped_index(SHIPPED_DIR).get(f"comment {header}".encode())
+
+
 def decompose(mesh: trimesh.Trimesh, config: DecompositionConfig = DEFAULT_DECOMPOSITION) -> list[trimesh.Trimesh]:
     """Run CoACD on ``mesh``; return its convex parts (each a closed convex hull)."""
     import coacd
@@ -104,6 +128,18 @@ def convex_parts(
     hulls = _read_cache(out, header)
     if hulls is not None:
         return out, hulls
+    shipped = _shipped_decomposition(header)
+    if shipped is not None:
+        write_bytes_atomic(out, shipped.read_bytes())
+        return out, _split_hulls(out)
+    write_bytes_atomic(out, decomposition_ply(mesh_path, config))
+    return out, _split_hulls(out)
+
+
+def decomposition_ply(mesh_path: Path, config: DecompositionConfig = DEFAULT_DECOMPOSITION) -> bytes:
+    """CoACD on ``mesh_path`` now (no cache): the PLY bytes ``convex_parts`` caches, header included."""
+    mesh_path = Path(mesh_path)
+    header = config.header(_file_hash(mesh_path))
     mesh = trimesh.load(mesh_path, force="mesh", process=True)
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise MeshInputError(mesh_path, "no triangles to decompose")
@@ -111,8 +147,7 @@ def convex_parts(
     hulls = decompose(mesh, config)
     if not hulls:
         raise MeshInputError(mesh_path, "convex decomposition produced no hulls")
-    write_bytes_atomic(out, _hulls_ply(hulls, header))
-    return out, _split_hulls(out)
+    return _hulls_ply(hulls, header)
 
 
 def _hulls_ply(hulls: list[trimesh.Trimesh], header: str) -> bytes:

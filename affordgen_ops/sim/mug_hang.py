@@ -1,7 +1,9 @@
 """Mug hanging: grasp the mug by its handle and thread the handle onto the rack's prong (paper, appendix).
 
-Success (``success.hang_success``): the prong crosses the plane of the handle's loop inside the loop
-(the hole, the task's function point), and after release the mug hangs there -- not grasped, not
+Success (``success.physical_hang_success``, by physics alone): after release the mug hangs supported by the
+rack alone -- touching the rack, not the table nor the robot, its lowest point off the table, at rest. The
+keypoint verdict recorded beside it (``success.hang_success``): the prong crosses the plane of the handle's
+loop inside the loop (the hole, the task's function point), and after release the mug hangs there -- not grasped, not
 touching the table, touching the rack, at rest. The mug starts in a 10 x 15 cm box, yaw in [0, 180]
 degrees with its handle on the robot's side; the rack's prong points back toward the robot.
 """
@@ -15,7 +17,15 @@ from mani_skill.utils.registration import register_env
 from affordgen_ops.conventions import TASKS
 from affordgen_ops.sim.goals import MugRack, build_goal
 from affordgen_ops.sim.scene import AffordGenEnv, Region
-from affordgen_ops.sim.success import HangState, Verdict, apply, hang_success, hole_radius_from_keypoints
+from affordgen_ops.sim.success import (
+    HangState,
+    PhysicalHangState,
+    Verdict,
+    apply,
+    hang_success,
+    hole_radius_from_keypoints,
+    physical_hang_success,
+)
 
 #: The rack's post position and yaw: its prong points toward -x (the robot), tip at about x = 0.
 RACK_POSITION = (0.09, 0.15)
@@ -65,6 +75,21 @@ class HangEnv(AffordGenEnv):
                 grasped=contacts["grasped"],
                 touching_table=contacts["table"],
                 touching_rack=contacts["goal"],
+                linear_speed=lin,
+                angular_speed=ang,
+            )
+        )
+
+    def physical_verdict(self) -> Verdict:
+        lin, ang = self.speeds()
+        contacts = self.object_contacts()
+        return physical_hang_success(
+            PhysicalHangState(
+                grasped=self.contact_state()["grasped"],
+                touching_table=contacts["table"],
+                touching_rack=contacts["goal"],
+                touching_robot=contacts["robot"],
+                lowest_z=self.lowest_z(),
                 linear_speed=lin,
                 angular_speed=ang,
             )

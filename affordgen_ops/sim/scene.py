@@ -240,7 +240,14 @@ class AffordGenEnv(BaseEnv):
         raise NotImplementedError
 
     def evaluate_state(self) -> Verdict:
-        """Success from the current simulator state."""
+        """The keypoint verdict: success judged with the mesh's keypoints (``object_asset.keypoints``).
+
+        Kept beside the physical one (``physical_verdict``); on a mesh whose keypoints were transferred it
+        grades a trajectory by the points it was planned from, so it never decides alone."""
+        raise NotImplementedError
+
+    def physical_verdict(self) -> Verdict:
+        """The task's success from physics alone: contacts, speeds, poses and the mesh's own geometry."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ scene
@@ -290,6 +297,7 @@ class AffordGenEnv(BaseEnv):
             )
         builder.initial_pose = sapien.Pose(p=[0.0, 0.0, 1.0 + len(self.objects)])
         actor = builder.build(name=name)
+        self._hull_points = np.vstack([np.asarray(h.vertices, dtype=float) for h in hulls])
         component = actor._objs[0].find_component_by_type(physx.PhysxRigidDynamicComponent)
         if len(component.collision_shapes) != len(hulls):  # PhysX skips hulls it cannot cook, silently
             raise AffordGenError(
@@ -401,6 +409,30 @@ class AffordGenEnv(BaseEnv):
         return {"grasped": bool(grasped), "table": float(np.linalg.norm(table)) > 1e-3,
                 "goal": float(np.linalg.norm(goal)) > 1e-3}
 
+    def object_contacts(self, i: int = 0) -> dict[str, bool]:
+        """Whether object ``i`` touches the table, the goal, the robot (any link) or another object, in one pass
+        over the scene's contacts (a contact counts when its impulse is above ~1e-3 N over a step)."""
+        obj = _entity(self.objects[i])
+        label = {_entity(self.table_scene.table): "table", _entity(self.goal): "goal"}
+        for link in self.agent.robot.links:
+            label[_entity(link)] = "robot"
+        for j, other in enumerate(self.objects):
+            if j != i:
+                label[_entity(other)] = "object"
+        impulse = dict.fromkeys(("table", "goal", "robot", "object"), 0.0)
+        for contact in self.scene.px.get_contacts():
+            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
+            other = e1 if e0 == obj else e0 if e1 == obj else None
+            if other is None or other not in label:
+                continue
+            impulse[label[other]] += float(np.linalg.norm(np.sum([p.impulse for p in contact.points], axis=0)))
+        return {k: v / self.scene.px.timestep > 1e-3 for k, v in impulse.items()}
+
+    def lowest_z(self, i: int = 0) -> float:
+        """World height of object ``i``'s lowest collision-hull vertex (all objects share one mesh)."""
+        m = self.object_matrix(i)
+        return float(np.min(self._hull_points @ m[2, :3] + m[2, 3]))
+
     def is_grasping(self, i: int = 0) -> bool:
         return self.contact_state(i)["grasped"]
 
@@ -411,13 +443,30 @@ class AffordGenEnv(BaseEnv):
         obj = self.objects[i]
         return float(torch.linalg.norm(obj.linear_velocity[0])), float(torch.linalg.norm(obj.angular_velocity[0]))
 
+    def has_keypoints(self) -> bool:
+        """Whether the mesh carries the task's keypoints (a mesh evaluated without any is scored by physics only)."""
+        spec = self.task_spec
+        return all(k in self.object_asset.keypoints for k in (spec.affording_point, spec.function_point))
+
+    def verdicts(self) -> tuple[Verdict, Verdict | None]:
+        """(physical, keypoint) verdicts of the current state; the physical one is the task's success, the
+        keypoint one None on a mesh without the task's keypoints."""
+        return self.physical_verdict(), self.evaluate_state() if self.has_keypoints() else None
+
     def evaluate(self) -> dict:
-        verdict = self.evaluate_state()
-        out = {"success": torch.tensor([verdict.success], device=self.device)}
-        for k, v in verdict.checks.items():
-            out[k] = torch.tensor([v], device=self.device)
-        for k, v in verdict.metrics.items():
-            out[k] = torch.tensor([v], device=self.device, dtype=torch.float32)
+        """ManiSkill's info: ``success`` is the physical verdict (``physical_*`` its checks); the keypoint
+        verdict's checks and metrics keep their names, ``keypoint_success`` its overall result."""
+        physical, keypoint = self.verdicts()
+        out = {"success": torch.tensor([physical.success], device=self.device)}
+        if keypoint is not None:
+            out["keypoint_success"] = torch.tensor([keypoint.success], device=self.device)
+        for prefix, verdict in (("", keypoint), ("physical_", physical)):
+            if verdict is None:
+                continue
+            for k, v in verdict.checks.items():
+                out[prefix + k] = torch.tensor([v], device=self.device)
+            for k, v in verdict.metrics.items():
+                out[prefix + k] = torch.tensor([v], device=self.device, dtype=torch.float32)
         return out
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):

@@ -2,7 +2,10 @@
 
 Two copies of the shoe mesh start on the table, the nearer and the farther, each in a 15 x 25 cm box,
 yaw in [0, 120] degrees (heels toward the robot), never overlapping. Success
-(``success.organize_success``): both shoes rest on the shelf's top face, upright, released, at rest,
+(``success.physical_organize_success``): both shoes touching the rack and not the table, each footprint's
+centre (the canonical origin) over the shelf's top face, upright, released, at rest, toes the same way.
+The keypoint verdict recorded beside it (``success.organize_success``, the sole's keypoint): both shoes
+rest on the shelf's top face, upright, released, at rest,
 their toes pointing the same way (within 25 degrees).
 """
 
@@ -16,7 +19,16 @@ from shapely.geometry import Polygon
 from affordgen_ops.conventions import TASKS
 from affordgen_ops.sim.goals import ShoeRack, build_goal
 from affordgen_ops.sim.scene import AffordGenEnv, Region, TablePose
-from affordgen_ops.sim.success import OrganizeState, ShoeState, Verdict, apply, organize_success
+from affordgen_ops.sim.success import (
+    OrganizeState,
+    PhysicalOrganizeState,
+    PhysicalShoeState,
+    ShoeState,
+    Verdict,
+    apply,
+    organize_success,
+    physical_organize_success,
+)
 
 RACK_POSITION = (-0.12, 0.3)
 TOE_DIRECTION = np.array([1.0, 0.0, 0.0])
@@ -81,4 +93,17 @@ class ShoeOrganizeEnv(AffordGenEnv):
                 shelf_pose=self.shelf_matrix(),
                 shelf_half_size=np.array([self.rack.half_length, self.rack.half_depth - 0.02]),
             )
+        )
+
+    def shelf_half_size(self) -> np.ndarray:
+        return np.array([self.rack.half_length, self.rack.half_depth - 0.02])
+
+    def physical_verdict(self) -> Verdict:
+        shoes = []
+        for i in range(2):
+            contacts = self.object_contacts(i)
+            shoes.append(PhysicalShoeState(self.object_matrix(i), self.is_grasping(i), self.speeds(i)[0],
+                                           contacts["goal"], contacts["table"]))
+        return physical_organize_success(
+            PhysicalOrganizeState(tuple(shoes), TOE_DIRECTION, self.shelf_matrix(), self.shelf_half_size())
         )

@@ -13,6 +13,13 @@ measurements behind it, so a failure says which condition failed.
   the blade's plane across the food's long axis;
 - organize (shoe-organize): both shoes resting on the rack's shelf, upright, released, pointing the
   same way.
+
+Those are the keypoint verdicts: they read the mesh's keypoints, which on a new mesh are the transferred
+points its trajectory was planned from, so a wrong transfer can pass itself. The physical verdicts
+(``physical_*``, the second half of this module) decide success instead: a hang supported by the rack alone;
+a vessel's liquid (``sim.vessel``) landing in the cup; the blade's edge found on the mesh (``sim.blade``)
+across the food; the shoes on the shelf, upright, aligned. The environments report both
+(``AffordGenEnv.verdicts``); generation and evaluation succeed by the physical one.
 """
 
 from __future__ import annotations
@@ -271,3 +278,176 @@ def shoes_placed(verdict: Verdict) -> int:
         and verdict.checks.get(f"shoe{i}_released", False)
         for i in range(2)
     )
+
+
+# ============================================================================================
+# Physical verdicts: what the physics did, without the keypoints a trajectory was planned from
+# ============================================================================================
+#
+# A trajectory planned from transferred keypoints and graded by the same keypoints can pass itself when
+# the transfer is wrong. The functions below read only simulator state (contacts, speeds, poses) and
+# geometry found on the canonical mesh (``sim.vessel``, ``sim.blade``), never a keypoint. The keypoint
+# verdicts above stay, recorded beside these; the physical one is the task's success.
+
+
+@dataclass(frozen=True)
+class PhysicalHangCriteria:
+    max_speed_m_s: float = 0.03  #: at rest
+    max_angular_speed_rad_s: float = 0.5
+    min_clearance_m: float = 0.01  #: the object's lowest point at least this far above the table top
+
+
+@dataclass(frozen=True)
+class PhysicalHangState:
+    grasped: bool
+    touching_table: bool
+    touching_rack: bool
+    touching_robot: bool  #: any link of the robot, the fingers included
+    lowest_z: float  #: world height of the object's lowest point (its collision shapes' bounds)
+    linear_speed: float
+    angular_speed: float
+
+
+def physical_hang_success(state: PhysicalHangState, criteria: PhysicalHangCriteria = PhysicalHangCriteria()) -> Verdict:
+    """Hanging by physics: released, touching the rack and nothing else, off the table, at rest."""
+    checks = {
+        "released": not state.grasped,
+        "on_rack": state.touching_rack,
+        "rack_alone": not state.touching_robot and not state.touching_table,
+        "off_table": state.lowest_z >= criteria.min_clearance_m and not state.touching_table,
+        "at_rest": state.linear_speed <= criteria.max_speed_m_s
+        and state.angular_speed <= criteria.max_angular_speed_rad_s,
+    }
+    return _verdict(checks, {"lowest_z_m": state.lowest_z, "speed_m_s": state.linear_speed,
+                             "angular_speed_rad_s": state.angular_speed})
+
+
+@dataclass(frozen=True)
+class PhysicalPourCriteria:
+    min_fraction_in_cup: float = 0.5  #: at least this share of the spheres inside the cup
+
+
+@dataclass(frozen=True)
+class PhysicalPourState:
+    particles: np.ndarray  #: (R, 3) world positions of the spheres that have left the vessel
+    total: int  #: how many spheres the vessel held
+    cup_pose: np.ndarray  #: 4x4 world, the cup's base centre
+    cup_inner_radius: float
+    cup_height: float
+
+
+def particles_in_cup(particles: np.ndarray, cup_pose: np.ndarray, inner_radius: float, height: float) -> np.ndarray:
+    """Which spheres lie inside the cup's cylinder (below its rim, within its inner wall)."""
+    cup = np.asarray(cup_pose, dtype=float)
+    local = (np.asarray(particles, dtype=float).reshape(-1, 3) - cup[:3, 3]) @ cup[:3, :3]
+    radial = np.linalg.norm(local[:, :2], axis=1)
+    return (radial <= inner_radius) & (local[:, 2] >= 0.0) & (local[:, 2] <= height)
+
+
+def physical_pour_success(state: PhysicalPourState, criteria: PhysicalPourCriteria = PhysicalPourCriteria()) -> Verdict:
+    """Pouring by physics: enough of the liquid's spheres have landed inside the cup."""
+    total = state.total
+    released = len(state.particles)
+    inside = int(particles_in_cup(state.particles, state.cup_pose, state.cup_inner_radius, state.cup_height).sum()) \
+        if released else 0
+    checks = {
+        "poured": released > 0,
+        "liquid_in_cup": total > 0 and inside >= criteria.min_fraction_in_cup * total,
+    }
+    return _verdict(checks, {"particles_in_cup": inside, "particles_released": released,
+                             "particles": total})
+
+
+@dataclass(frozen=True)
+class PhysicalCutCriteria:
+    max_edge_tilt_deg: float = 30.0
+    max_cross_angle_deg: float = 30.0
+    top_tolerance_m: float = 0.01  #: an edge point within this of the food's top face (or below it) touches it
+    footprint_margin_m: float = 0.005
+    min_across_fraction: float = 0.3  #: the touching part of the edge spans this share of the food's width
+
+
+@dataclass(frozen=True)
+class PhysicalCutState:
+    object_pose: np.ndarray  #: 4x4 world
+    edge_points: np.ndarray  #: (M, 3) canonical: the blade's cutting edge found on the mesh (``sim.blade``)
+    edge_direction: np.ndarray  #: canonical: from the blade toward its edge (the category's convention)
+    blade_normal: np.ndarray  #: canonical
+    food_pose: np.ndarray  #: 4x4 world, footprint centre on the table; x the food's long axis
+    food_half_size: np.ndarray  #: half extents x, y; [2] the height of its top face
+    in_contact: bool
+
+
+def physical_cut_success(state: PhysicalCutState, criteria: PhysicalCutCriteria = PhysicalCutCriteria()) -> Verdict:
+    """Cutting by physics: the blade touches the food, and the part of its geometric edge on the food's top
+    face spans the food across, edge down, blade across the food's long axis."""
+    pose = np.asarray(state.object_pose, dtype=float)
+    rot = pose[:3, :3]
+    food = np.asarray(state.food_pose, dtype=float)
+    world = np.asarray(state.edge_points, dtype=float).reshape(-1, 3) @ rot.T + pose[:3, 3]
+    local = (world - food[:3, 3]) @ food[:3, :3]
+    hx, hy, height = (float(v) for v in state.food_half_size)
+    m = criteria.footprint_margin_m
+    on_top = (np.abs(local[:, 0]) <= hx + m) & (np.abs(local[:, 1]) <= hy + m) & \
+        (np.abs(local[:, 2] - height) <= criteria.top_tolerance_m)
+    across = float(np.ptp(local[on_top, 1])) if on_top.sum() > 1 else 0.0
+    edge_tilt = np.degrees(angle_between(rot @ np.asarray(state.edge_direction, dtype=float), -Z))
+    cross = np.degrees(angle_between(rot @ np.asarray(state.blade_normal, dtype=float), food[:3, 0]))
+    cross = min(cross, 180.0 - cross)
+    checks = {
+        "contact": state.in_contact,
+        "edge_on_food": bool(on_top.any()),
+        "edge_across_food": across >= criteria.min_across_fraction * 2 * hy,
+        "edge_down": edge_tilt <= criteria.max_edge_tilt_deg,
+        "perpendicular": cross <= criteria.max_cross_angle_deg,
+    }
+    lowest = float(local[:, 2].min() - height) if len(local) else float("nan")
+    return _verdict(checks, {"edge_lowest_above_top_m": lowest, "edge_across_m": across,
+                             "edge_tilt_deg": edge_tilt, "cross_angle_deg": cross})
+
+
+@dataclass(frozen=True)
+class PhysicalShoeState:
+    pose: np.ndarray  #: 4x4 world
+    grasped: bool
+    speed: float
+    touching_rack: bool
+    touching_table: bool
+
+
+@dataclass(frozen=True)
+class PhysicalOrganizeState:
+    shoes: tuple[PhysicalShoeState, ...]
+    toe_direction: np.ndarray  #: canonical (+x, the category's convention)
+    shelf_pose: np.ndarray  #: 4x4 world: the shelf's top face centre
+    shelf_half_size: np.ndarray
+
+
+def physical_organize_success(state: PhysicalOrganizeState,
+                              criteria: OrganizeCriteria = OrganizeCriteria()) -> Verdict:
+    """Shoe organizing by physics: each shoe resting on the shelf (touching the rack, not the table, its
+    footprint's centre -- the canonical origin, a fact of the mesh's frame -- over the shelf's top face),
+    upright, released and at rest; both pointing the same way."""
+    shelf = np.asarray(state.shelf_pose, dtype=float)
+    checks: dict[str, bool] = {}
+    metrics: dict[str, float] = {}
+    flat = []
+    for i, shoe in enumerate(state.shoes):
+        m = np.asarray(shoe.pose, dtype=float)
+        local = shelf[:3, :3].T @ (m[:3, 3] - shelf[:3, 3])
+        tilt = np.degrees(angle_between(m[:3, :3] @ Z, Z))
+        toe = m[:3, :3] @ np.asarray(state.toe_direction, dtype=float)
+        flat.append(np.array([toe[0], toe[1], 0.0]))
+        checks[f"shoe{i}_on_shelf"] = (
+            shoe.touching_rack and not shoe.touching_table
+            and abs(local[0]) <= state.shelf_half_size[0] and abs(local[1]) <= state.shelf_half_size[1]
+            and abs(local[2]) <= criteria.height_tolerance_m
+        )
+        checks[f"shoe{i}_upright"] = tilt <= criteria.max_tilt_deg
+        checks[f"shoe{i}_released"] = not shoe.grasped and shoe.speed <= criteria.max_speed_m_s
+        metrics[f"shoe{i}_tilt_deg"] = tilt
+        metrics[f"shoe{i}_height_m"] = local[2]
+    relative = np.degrees(angle_between(flat[0], flat[1])) if len(flat) == 2 else 0.0
+    checks["same_orientation"] = relative <= criteria.max_relative_yaw_deg
+    metrics["relative_yaw_deg"] = relative
+    return _verdict(checks, metrics)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from affordgen_ops.conventions import SYMMETRIES_ABOUT_Z, TASKS, TaskSpec
+from affordgen_ops.conventions import SYMMETRIES_ABOUT_Z, TASKS, TaskSpec, is_evaluation_seed
 from affordgen_ops.errors import AffordGenError, MeshInputError
 from affordgen_ops.experts.planning import PlanningConfig
 from affordgen_ops.sim.scene import TablePose, matrix_to_pq
@@ -48,8 +48,9 @@ from affordgen_ops.trajectories.plan import (
 from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_object_poses, sample_poses
 from affordgen_ops.trajectories.source import SourceTrajectory, goal_reference, load_source, load_sources
 
-#: Bumped when what a generated parquet holds changes meaning (the asset's code version).
-GENERATION_VERSION = "1"
+#: The modules generation runs: their source hash (``versioning.code_version``) is the parquet's "version"
+#: and, with the asset's own module, the Dagster asset's code version. Nothing to bump by hand.
+GENERATION_MODULES = ("affordgen_ops.trajectories",)
 
 #: Tasks that generation refuses, and why: better one clear line than trajectories that replay half a task.
 #: (None today: shoe organizing, the one task of two objects, is generated object by object.)
@@ -94,6 +95,9 @@ class EpisodeOutcome:
     timings_s: dict[str, float] = field(default_factory=dict)
     #: several objects only: every object's initial pose (``pose`` is the first's); empty for one object
     object_poses: list[TablePose] = field(default_factory=list)
+    #: the keypoint verdict beside ``success`` (the physical one); None where no verdict was reached
+    keypoint_success: bool | None = None
+    keypoint_failure_detail: str = ""
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -131,6 +135,8 @@ class GenerationSummary:
         out = {"task": self.task, "mesh": self.mesh, "seed": self.seed, "attempts": self.attempts,
                "successes": self.successes, "yield": round(self.yield_, 4), "simulated": self.simulated,
                "failures_by_reason": dict(self.failures_by_reason), "seconds": round(self.seconds, 3),
+               "verdict": "physical",
+               "keypoint_successes": sum(1 for e in self.episodes if e.keypoint_success),
                "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},
                "pose_coverage": {k: round(v, 3) for k, v in self.pose_coverage.items()},
                "out_parquet": str(self.out_parquet) if self.out_parquet else None}
@@ -292,6 +298,8 @@ def generate_for_mesh(
     config = GenerationConfig(poses=poses, seed=seed, simulate=base.simulate, plan=base.plan, planning=base.planning)
     if poses < 1:
         raise AffordGenError(f"poses must be at least 1, not {poses}")
+    if is_evaluation_seed(seed) or seed < 0:
+        raise AffordGenError(f"seed {seed}: generation seeds lie in [0, 2**40); the rest are evaluation's")
     spec = TASKS.get(task)
     if spec is None:
         raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
@@ -357,7 +365,9 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[s
                                                          run.totals)
             row = EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
                               executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
-                              outcome.success, outcome.failure_reason, outcome.failure_detail)
+                              outcome.success, outcome.failure_reason, outcome.failure_detail,
+                              keypoint_success=outcome.keypoint_success,
+                              keypoint_failure_detail=outcome.keypoint_failure_detail)
         run.record(outcome, row, len(poses), progress)
     return _summary(spec, mesh, config, run.outcomes, run.totals, pose_coverage(region, poses)), run.rows
 
@@ -406,7 +416,8 @@ def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned
             row = EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
                               executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
                               outcome.success, outcome.failure_reason, outcome.failure_detail, index,
-                              [(p.x, p.y, p.yaw_deg) for p in poses[1:]])
+                              [(p.x, p.y, p.yaw_deg) for p in poses[1:]], outcome.keypoint_success,
+                              outcome.keypoint_failure_detail)
         run.record(outcome, row, len(episodes_poses), progress)
     coverage = pose_coverage(regions[0], [p[0] for p in episodes_poses])
     for j in range(1, len(regions)):
@@ -484,6 +495,8 @@ def _execute(config: GenerationConfig, planner: EpisodePlanner, outcome: Episode
         outcome.success = run.success
         outcome.failure_reason, outcome.failure_detail = run.failure_reason, run.detail
         outcome.metrics = run.metrics
+        outcome.keypoint_success = run.keypoint_success
+        outcome.keypoint_failure_detail = ", ".join(k for k, v in run.keypoint_checks.items() if not v)
         segments, actions, observed = run.segments, run.actions, run.observed
     else:
         t0 = time.perf_counter()
@@ -551,9 +564,10 @@ def _turn_deg(adjust: np.ndarray) -> float:
 def _write(summary: GenerationSummary, rows: list, out_parquet: Path, config: GenerationConfig, asset,
            planned: dict[str, np.ndarray], num_objects: int = 1) -> None:
     from affordgen_ops.trajectories.store import write_trajectories
+    from affordgen_ops.versioning import code_version
 
     metadata = {
-        "version": GENERATION_VERSION,
+        "version": code_version(*GENERATION_MODULES),
         "task": summary.task, "mesh": summary.mesh, "seed": config.seed, "poses": config.poses,
         "mesh_file": str(asset.mesh_path), "mesh_identity": asset.identity,
         "keypoints": {k: np.asarray(v, dtype=float).tolist() for k, v in planned.items()},

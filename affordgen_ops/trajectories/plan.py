@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -62,6 +63,24 @@ class PlanError(AffordGenError):
         self.reason = reason
         self.detail = detail
         super().__init__(f"{reason}: {detail}")
+
+
+#: What mplib and TOPP-RA raise when their numerics break down on one configuration (a singular Jacobian,
+#: a path TOPP-RA cannot parameterise: ``toppra`` returns None, unpacking it is a TypeError).
+NUMERICAL_ERRORS = (ArithmeticError, ValueError, RuntimeError, TypeError)
+
+
+@contextmanager
+def numerical_failure_is(reason: str, what: str):
+    """Inside, a numerical exception of the planner's libraries fails this attempt (a ``PlanError`` with
+    ``reason``, recorded like any other failure) instead of the whole mesh's generation."""
+    try:
+        yield
+    except PlanError:
+        raise
+    except NUMERICAL_ERRORS as exc:
+        message = " ".join(str(exc).split())[:200]
+        raise PlanError(reason, f"{what} failed numerically ({type(exc).__name__}: {message})") from exc
 
 
 @dataclass(frozen=True)
@@ -201,7 +220,8 @@ def time_parameterise(arm_path: np.ndarray, planner, dt: float) -> np.ndarray:
     arm_path = np.asarray(arm_path, dtype=float)[keep]
     if len(arm_path) < 2:
         return arm_path
-    _, positions, *_ = planner.planner.TOPP(arm_path, dt)
+    with numerical_failure_is(PLANNING, "TOPP-RA time parameterisation"):
+        _, positions, *_ = planner.planner.TOPP(arm_path, dt)
     return np.vstack([positions, arm_path[-1:]])
 
 
@@ -280,7 +300,8 @@ class EpisodePlanner:
             q = np.asarray(seed_q, dtype=float)
             out = []
             for i, target in enumerate(targets):
-                solution = self.planner.ik(target, q, use_env=False)
+                with numerical_failure_is(IK, f"IK of {name} waypoint {i + 1}/{len(targets)}"):
+                    solution = self.planner.ik(target, q, use_env=False)
                 arm = None if solution is None else np.asarray(solution, dtype=float)[self.arm_idx]
                 jump = 0.0 if arm is None or not out else float(np.abs(arm - out[-1]).max())
                 if arm is None or jump > self.config.max_joint_step_rad:
@@ -336,8 +357,9 @@ class EpisodePlanner:
         ``cartesian`` False skips the Cartesian paths (the caller has tried them already)."""
         start = time.perf_counter()
         try:
-            return self._transition(np.asarray(start_q, dtype=float), np.asarray(goal_q, dtype=float), carrying,
-                                    cartesian)
+            with numerical_failure_is(PLANNING, "mplib transition planning"):
+                return self._transition(np.asarray(start_q, dtype=float), np.asarray(goal_q, dtype=float),
+                                        carrying, cartesian)
         finally:
             self.timings["transition_s"] += time.perf_counter() - start
 
@@ -629,7 +651,8 @@ class EpisodePlanner:
         up[2, 3] += self.config.lift_m
         self.planner.detach()
         self.planner.set_speed(1.0)
-        path = self.planner.screw(up, q, use_env=False)
+        with numerical_failure_is(PLANNING, "mplib screw motion of the retreat"):
+            path = self.planner.screw(up, q, use_env=False)
         return np.zeros((0, 7)) if path is None else np.asarray(path, dtype=float)
 
     def next_object(self, ep: Episode, others: list[np.ndarray], q_start: np.ndarray | None,

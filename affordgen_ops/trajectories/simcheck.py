@@ -5,7 +5,9 @@ does not say it does). Per control step it records the state the physics reached
 action -- joint positions, TCP pose, finger opening, the object's and the goal's poses, whether the
 gripper holds the object, and the object's contacts with the goal and the table (what the hanging and
 cutting successes depend on) -- so the point-cloud stage later renders what the physics did, not what
-the plan hoped. The task's own success (``sim.success``) decides at the end; an object lost from the
+the plan hoped. The task's physical success (``sim.success.physical_*``: contacts, speeds, poses and the
+mesh's own geometry, never the keypoints the trajectory was planned from) decides at the end, the keypoint
+verdict recorded beside it (``Execution.keypoint_success``); an object lost from the
 gripper before the skill ends the episode early, as a task failure that says where.
 
 Closed loop (``PlanConfig.closed_loop``, the default): a grasped object never sits in the hand exactly
@@ -38,11 +40,14 @@ class Execution:
     segments: list[PlannedSegment]  #: what was planned and executed, in order
     actions: np.ndarray  #: (steps, 8) what was sent
     observed: dict[str, np.ndarray]  #: per-step arrays (see ``OBSERVED``), ``steps`` rows each
-    checks: dict[str, bool] = field(default_factory=dict)
-    metrics: dict[str, float] = field(default_factory=dict)
+    checks: dict[str, bool] = field(default_factory=dict)  #: the physical verdict's (the success's)
+    metrics: dict[str, float] = field(default_factory=dict)  #: physical, and the keypoint verdict's as keypoint_*
     simulation_s: float = 0.0  #: stepping the physics and recording
     planning_s: float = 0.0  #: everything else: replay, IK, transition planning, measuring the grip
     planner_timings: dict[str, float] = field(default_factory=dict)  #: ik_s and transition_s of the planning
+    #: the keypoint verdict recorded beside the physical one (None where the run never reached a verdict)
+    keypoint_success: bool | None = None
+    keypoint_checks: dict[str, bool] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -176,11 +181,16 @@ class _Run:
         return invert(pose_matrix(tcp.p, tcp.q)) @ pose_matrix(obj.p, obj.q)
 
     def result(self, success: bool, reason: str, detail: str, verdict=None, planning_s: float = 0.0,
-               planner_timings: dict[str, float] | None = None) -> Execution:
+               planner_timings: dict[str, float] | None = None, keypoint=None) -> Execution:
         actions = np.vstack(self.actions) if self.actions else np.zeros((0, 8), np.float32)
+        metrics = dict(verdict.metrics) if verdict else {}
+        if keypoint is not None:
+            metrics.update({f"keypoint_{k}": v for k, v in keypoint.metrics.items()})
         return Execution(success, reason, detail, self.segments, actions, self.recorder.arrays(),
-                         dict(verdict.checks) if verdict else {}, dict(verdict.metrics) if verdict else {},
-                         self.seconds, planning_s, dict(planner_timings or {}))
+                         dict(verdict.checks) if verdict else {}, metrics,
+                         self.seconds, planning_s, dict(planner_timings or {}),
+                         None if keypoint is None else bool(keypoint.success),
+                         dict(keypoint.checks) if keypoint is not None else {})
 
 
 def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose, seed: int,
@@ -201,9 +211,9 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
     env.reset(seed=seed, options={"object_pose": pose, "reconfigure": fresh_scene})
     run = _Run(env, lead_s)
 
-    def finish(success: bool, reason: str, detail: str, verdict=None) -> Execution:
+    def finish(success: bool, reason: str, detail: str, verdict=None, keypoint=None) -> Execution:
         return run.result(success, reason, detail, verdict, time.perf_counter() - start - run.seconds,
-                          planner.timings)
+                          planner.timings, keypoint)
 
     try:
         segments, q, episode = planner.reach_sliding(episode)  # the grasp as reached (slid, if it had to be)
@@ -258,10 +268,11 @@ def _settle(run: _Run, config, skill: PlannedSegment, turn: float, i: int = 0) -
 
 
 def _verdict(run: _Run, finish) -> Execution:
-    """The task's own success check on the scene as the run left it."""
-    verdict = run.u.evaluate_state()
+    """The task's success on the scene as the run left it: the physical verdict decides (``sim.success``,
+    no keypoint), the keypoint verdict is recorded beside it."""
+    verdict, keypoint = run.u.verdicts()
     detail = "" if verdict.success else "unmet: " + ", ".join(verdict.failed())
-    return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict)
+    return finish(bool(verdict.success), "" if verdict.success else "task", detail, verdict, keypoint)
 
 
 def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], poses: list[TablePose], seed: int,
@@ -284,9 +295,9 @@ def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], p
     run = _Run(env, lead_s)
     symmetry = planner.goal_symmetry
 
-    def finish(success: bool, reason: str, detail: str, verdict=None) -> Execution:
+    def finish(success: bool, reason: str, detail: str, verdict=None, keypoint=None) -> Execution:
         return run.result(success, reason, detail, verdict, time.perf_counter() - start - run.seconds,
-                          planner.timings)
+                          planner.timings, keypoint)
 
     try:
         return _run_objects(run, planner, episodes, finish)

@@ -297,9 +297,19 @@ def _segment_source(demo: Demo, task: TaskSpec, fk, path: Path, k: int) -> Sourc
 def recorded_path(demo_path: Path, recorded: str) -> Path:
     """A path a demo recorded, as it is meant: a relative one is relative to the directory the recorder ran
     in, which is the working directory or, when generation runs from elsewhere, one of the demo's own
-    ancestors (``storage/...`` recorded from the repository root). Returned as recorded if none has it."""
+    ancestors (``storage/...`` recorded from the repository root). An absolute one that is gone was moved
+    with its folder after recording (``source_demos`` records inside the temporary folder it then renames
+    into place; a storage root copied elsewhere): its last parts are looked for under the demo's ancestors.
+    Returned as recorded if none has it."""
     path = Path(recorded)
-    if path.is_absolute() or path.exists():
+    if path.exists():
+        return path
+    if path.is_absolute():
+        for length in range(min(4, len(path.parts) - 1), 1, -1):  # "source_mesh/mesh.obj" at least
+            tail = Path(*path.parts[-length:])
+            for parent in Path(demo_path).resolve().parents:
+                if (parent / tail).exists():
+                    return parent / tail
         return path
     for parent in Path(demo_path).resolve().parents:
         if (parent / path).exists():

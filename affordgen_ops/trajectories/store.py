@@ -6,6 +6,11 @@ mesh, episode, seed, pose -- so any slice of rows stands on its own. Vectors are
 poses are position + (w, x, y, z) quaternion, world frame. When the simulation check was skipped the
 observed vectors are NaN and the observed flags null.
 
+Two verdicts per episode: ``success`` is the physical one (``sim.success.physical_*``: contacts, speeds,
+poses, the mesh's own geometry -- never the keypoints the trajectory was planned from), and
+``keypoint_success`` / ``keypoint_failure_detail`` the keypoint one recorded beside it (null where the run
+ended before a verdict, e.g. the object lost from the gripper).
+
 Every attempt, including those that never reached the simulator (IK or planning failures, which have
 no rows), is listed in the file's key-value metadata ``affordgen.generation`` with its pose, outcome,
 reason and timings; ``read_episodes`` returns that list.
@@ -70,6 +75,9 @@ SCHEMA = pa.schema([
     pa.field("success", pa.bool_()),
     pa.field("failure_reason", pa.dictionary(pa.int8(), pa.string())),  #: "" | "task" (ik/planning have no rows)
     pa.field("failure_detail", pa.string()),
+    # the keypoint verdict, recorded beside the physical one that ``success`` is (null: no verdict reached)
+    pa.field("keypoint_success", pa.bool_()),
+    pa.field("keypoint_failure_detail", pa.string()),
 ])
 
 
@@ -106,6 +114,8 @@ class EpisodeRows:
     #: several objects only: per step, the object its segment handles (N,), and objects 1..'s initial poses
     object_index: np.ndarray | None = None
     other_poses: list[tuple[float, float, float]] = field(default_factory=list)
+    keypoint_success: bool | None = None  #: the keypoint verdict beside ``success`` (the physical one)
+    keypoint_failure_detail: str = ""
 
 
 def _fixed(values: np.ndarray | None, width: int, n: int) -> pa.Array:
@@ -158,6 +168,8 @@ def _table(task: str, mesh: str, seed: int, rows: EpisodeRows, num_objects: int 
         "failure_reason": pa.array([rows.failure_reason] * n).dictionary_encode().cast(
             SCHEMA.field("failure_reason").type),
         "failure_detail": rep(rows.failure_detail, pa.string()),
+        "keypoint_success": rep(rows.keypoint_success, pa.bool_()),
+        "keypoint_failure_detail": rep(rows.keypoint_failure_detail, pa.string()),
     }
     schema = schema_for(num_objects)
     if num_objects > 1:

@@ -1,0 +1,89 @@
+"""``<task>/report`` and ``report``: the evaluation's tables, chart and a few rollouts, per task and over all.
+
+``<task>/report`` reads every recipe partition of ``<task>/evaluation`` that has been evaluated (the
+AffordGen grid, ``demogen_*``, ``cpgen_*``) from ``<storage>/evaluation/<task>/<recipe>/<group>/``; a
+partition that has not is "not evaluated" in its table, never 0. ``report`` reads every task's and writes
+the paper's Table 1 (in-category tasks) and Table 3 (cross-category). The folders are
+``<storage>/report/<task>/`` and ``<storage>/report/all/``, each written as a whole. All the work is
+``affordgen_ops.report``.
+"""
+
+import dagster as dg
+
+from affordgen_ops.conventions import TASKS, TaskSpec
+from affordgen_ops.errors import AffordGenError
+from affordgen_ops.report.build import OVERALL_SCOPE, REPORT_STAGE
+from affordgen_ops.versioning import code_version
+from assets.canonical_meshes import png_markdown
+from assets.evaluation import evaluation_asset_key
+from assets.resources import StorageRoot
+
+
+def report_asset_key(task: TaskSpec) -> dg.AssetKey:
+    return dg.AssetKey([task.key_prefix, REPORT_STAGE])
+
+
+OVERALL_REPORT_KEY = dg.AssetKey([REPORT_STAGE])
+
+
+def _metadata(output, title: str) -> dict:
+    return {
+        "path": dg.MetadataValue.path(str(output.folder)),
+        "table": dg.MetadataValue.md(output.table),
+        "report": dg.MetadataValue.path(str(output.folder / "report.md")),
+        "chart": png_markdown(output.chart, title),
+        "evaluated_groups": output.evaluated,
+        "rollouts": dg.MetadataValue.json([str(p) for p in output.rollouts]),
+    }
+
+
+def _fail(context: dg.AssetExecutionContext, exc: AffordGenError) -> dg.Failure:
+    line = " ".join(str(exc).split())
+    context.log.error(line)
+    return dg.Failure(description=line, allow_retries=False)
+
+
+def build_task_report(task: TaskSpec) -> dg.AssetsDefinition:
+    @dg.asset(
+        key=report_asset_key(task),
+        group_name=task.key_prefix,
+        code_version=code_version("assets.report", "affordgen_ops.report"),
+        deps=[dg.AssetDep(evaluation_asset_key(task), partition_mapping=dg.AllPartitionMapping())],
+        description=f"{task.name} report: per training-set recipe (methods as rows) the source, seen and unseen "
+        f"success with 95 % Wilson intervals, the paper's numbers beside (named so), a per-mesh chart and a few "
+        f"rollout MCAPs, under `STORAGE/{REPORT_STAGE}/{task.key_prefix}/`.",
+    )
+    def report(context: dg.AssetExecutionContext, storage: StorageRoot) -> dg.MaterializeResult:
+        from affordgen_ops.report import write_task_report
+
+        try:
+            output = write_task_report(storage.root, task.name, storage.stage_dir(REPORT_STAGE, task.key_prefix))
+        except AffordGenError as exc:
+            raise _fail(context, exc) from None
+        context.log.info(f"{task.name}: {output.evaluated} evaluated groups; report in {output.folder}")
+        return dg.MaterializeResult(metadata=_metadata(output, f"{task.name} success per mesh"))
+
+    return report
+
+
+def build_overall_report() -> dg.AssetsDefinition:
+    @dg.asset(
+        key=OVERALL_REPORT_KEY,
+        group_name=REPORT_STAGE,
+        code_version=code_version("assets.report", "affordgen_ops.report"),
+        deps=[report_asset_key(t) for t in TASKS.values()],
+        description="Every task's closed-loop success in the paper's layouts: Table 1 (teapot-pour, mug-hang, "
+        "knife-cut, shoe-organize; source and unseen) and Table 3 (mug-pour, handbag-hang, saw-cut), rates with "
+        f"95 % Wilson intervals and the paper's numbers beside, under `STORAGE/{REPORT_STAGE}/all/`.",
+    )
+    def report(context: dg.AssetExecutionContext, storage: StorageRoot) -> dg.MaterializeResult:
+        from affordgen_ops.report import write_overall_report
+
+        try:
+            output = write_overall_report(storage.root, storage.stage_dir(REPORT_STAGE, OVERALL_SCOPE))
+        except AffordGenError as exc:
+            raise _fail(context, exc) from None
+        context.log.info(f"{output.evaluated} evaluated groups over every task; report in {output.folder}")
+        return dg.MaterializeResult(metadata=_metadata(output, "unseen success per task and recipe"))
+
+    return report
