@@ -10,7 +10,9 @@ then ``trajectories.generate_for_mesh`` plans ``--poses`` trajectories from the 
 demonstration(s) and runs each in the simulator. The task's source lives in
 ``<storage>/source_demos/<task>/``; when it has no demonstration yet, one is recorded with the task's
 scripted expert first (``--no-record`` refuses instead). Per mesh, ``<out>/<name>/`` receives
-``mesh.obj`` (canonical frame), ``keypoints.json`` and ``trajectories.parquet``.
+``mesh.obj`` (canonical frame), ``keypoints.json`` and ``trajectories.parquet``; ``<name>`` is the mesh's
+library key for a file of the mesh library (``knife_001``), else its name's key and a hash of its path
+(``conventions.mesh_output_key``), so files of one name from two folders never share a folder.
 
 ``--json`` prints one object: ``yield`` (successes over attempts, all meshes), ``attempts``,
 ``successes``, ``failures_by_reason`` and ``meshes`` (per mesh: the same, its keypoints and its parquet).
@@ -23,7 +25,7 @@ import json
 import sys
 from pathlib import Path
 
-from affordgen_ops.conventions import TASKS, slugify
+from affordgen_ops.conventions import TASKS, mesh_output_key
 from affordgen_ops.errors import AffordGenError, MeshInputError
 
 
@@ -47,10 +49,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run_generate)
 
 
-def _names(paths: list[Path]) -> list[str]:
+def _names(paths: list[Path], category: str) -> list[str]:
+    """Output folder names: the library's key for a library file, else the name's key and a path hash
+    (``conventions.mesh_output_key``); the same file named twice gets ``_2``, ``_3``."""
+    from affordgen_ops.trajectories.targets import default_library
+
+    library = default_library()
     names, seen = [], set()
     for path in paths:
-        base = slugify(path.stem)
+        base = mesh_output_key(path, library, category)
         name, k = base, 1
         while name in seen:
             k += 1
@@ -133,7 +140,7 @@ def run_generate(args: argparse.Namespace) -> int:
     report: dict[str, dict] = {}
     totals = {"attempts": 0, "successes": 0, "failures_by_reason": {}}
     with GenerationSession(args.task, demos, config.planning) as session:
-        for path, name in zip(args.mesh, _names(args.mesh), strict=True):
+        for path, name in zip(args.mesh, _names(args.mesh, spec.category), strict=True):
             try:
                 summary, points = _one_mesh(args, spec, session, source_dir, out_root / name, path, name, config)
             except MeshInputError as exc:  # one bad file costs its own mesh only, in one line naming it

@@ -273,6 +273,20 @@ def mesh_partition_key(relative_path: str) -> str:
     return key
 
 
+def mesh_output_key(mesh_file: Path, library: Path, category: str) -> str:
+    """The key of a mesh file named on the command line, for its output folder.
+
+    Inside ``<library>/<category>/`` it is the library's own partition key (the same folder name the
+    pipeline uses); elsewhere the file name's key plus ``-`` and eight hex digits of its absolute path, so
+    two different ``mug_000.obj`` from two folders never write into each other's results.
+    """
+    path = Path(mesh_file).resolve()
+    folder = (Path(library) / category).resolve()
+    if path.is_relative_to(folder):
+        return mesh_partition_key(path.relative_to(folder).as_posix())
+    return f"{mesh_partition_key(path.name)}-{hashlib.sha256(str(path).encode('utf-8')).hexdigest()[:8]}"
+
+
 def partitions_def_name(category: str) -> str:
     """Name of the dynamic partitions definition of a category, e.g. ``meshes_mug``."""
     return f"meshes_{category}"

@@ -62,3 +62,19 @@ def test_tasks_name_real_keypoints() -> None:
         assert task.category in CATEGORIES and task.goal_category in CATEGORIES
         assert {task.affording_point, task.function_point} <= set(KEYPOINTS[task.category])
         assert {task.source_affording_point, task.source_function_point} <= set(KEYPOINTS[task.source_category])
+
+
+def test_output_keys_of_two_files_of_one_name_differ_and_library_files_keep_their_key(tmp_path) -> None:
+    """``affordgen generate`` names its output folders by ``mesh_output_key``: two ``mug_000.obj`` from two
+    folders must not overwrite each other's results, and a library file keeps the pipeline's key."""
+    from affordgen_ops.conventions import mesh_output_key
+
+    library = tmp_path / "library"
+    (library / "mug").mkdir(parents=True)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    files = [library / "mug" / "mug_000.obj", tmp_path / "a" / "mug_000.obj", tmp_path / "b" / "mug_000.obj"]
+    keys = [mesh_output_key(f, library, "mug") for f in files]
+    assert keys[0] == "mug_000"
+    assert len(set(keys)) == 3 and all(k.startswith("mug_000-") for k in keys[1:])
+    assert keys[1] == mesh_output_key(tmp_path / "a" / "." / "mug_000.obj", library, "mug")  # the same file, one key

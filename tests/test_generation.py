@@ -295,7 +295,8 @@ def test_cli_a_bad_mesh_costs_only_itself(knife_source: Path, tmp_path: Path, ca
     errors = [line for line in captured.err.splitlines() if line.startswith("affordgen: error:")]
     assert len(errors) == 1 and "broken knife" in errors[0]
     report = json.loads(captured.out)
-    assert "error" in report["meshes"]["broken_knife"]
+    (broken,) = [k for k in report["meshes"] if k.startswith("broken_knife")]  # outside the library: + a path hash
+    assert "error" in report["meshes"][broken]
     assert report["meshes"]["knife_001"]["attempts"] == 1 and report["attempts"] == 1
 
 
