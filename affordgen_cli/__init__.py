@@ -14,8 +14,7 @@ from collections.abc import Sequence
 from affordgen_ops.errors import AffordGenError
 
 #: Command name -> module, in the order they appear in ``affordgen --help``. Only the module of the
-#: command being run is imported (some pull in torch or the simulator); a missing one is skipped so
-#: that stages can land one at a time.
+#: command being run is imported (some pull in torch or the simulator).
 COMMAND_MODULES = {
     "meshes": "affordgen_cli.meshes_cmd",
     "canonicalize": "affordgen_cli.canonicalize_cmd",
@@ -37,13 +36,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for name, module_name in COMMAND_MODULES.items():
         if command is not None and name != command:
             continue
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue
-            raise
-        module.register(subparsers)
+        importlib.import_module(module_name).register(subparsers)
     return parser
 
 

@@ -6,23 +6,19 @@ Examples::
         --config cpu --steps 2000 --seed 0 --out runs/mug_hang_cpu --json
     affordgen policy evaluate-offline --checkpoint runs/mug_hang_cpu --dataset heldout.zarr --json
 
-A killed ``train`` resumes from its last checkpoint when run again with the same arguments. Each
-sub-command is registered by its own function, so another command group (closed-loop ``rollout``,
-in ``affordgen_cli.rollout_cmd``) can add itself here without touching this file.
+A killed ``train`` resumes from its last checkpoint when run again with the same arguments. The
+closed-loop ``policy rollout`` lives with the evaluation's command line (``affordgen_cli.rollout_cmd``).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
 
+from affordgen_cli.rollout_cmd import register_rollout
 from affordgen_ops.policy.config import PRESETS
-
-#: The closed-loop evaluation's module: when present, its ``register_rollout(actions)`` adds ``policy rollout``.
-ROLLOUT_MODULE = "affordgen_cli.rollout_cmd"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     actions = policy.add_subparsers(dest="policy_command", required=True)
     _register_train(actions)
     _register_evaluate_offline(actions)
-    _register_rollout(actions)
+    register_rollout(actions)
 
 
 def _register_train(actions: argparse._SubParsersAction) -> None:
@@ -58,17 +54,6 @@ def _register_evaluate_offline(actions: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the sampler's noise")
     evaluate.add_argument("--json", action="store_true", help="print the report as JSON")
     evaluate.set_defaults(func=run_evaluate_offline)
-
-
-def _register_rollout(actions: argparse._SubParsersAction) -> None:
-    """``policy rollout`` lives with the evaluation's command line; skipped while that module is not there."""
-    try:
-        module = importlib.import_module(ROLLOUT_MODULE)
-    except ModuleNotFoundError as exc:
-        if exc.name == ROLLOUT_MODULE:
-            return
-        raise
-    module.register_rollout(actions)
 
 
 def run_train(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
 from assets.episodes import EpisodesConfig
+from assets.failures import one_line_failure
 from assets.resources import StorageRoot
 from assets.task_assets import SOURCE_STAGE
 from assets.trajectories import no_demo_message, outcomes_png
@@ -62,12 +63,6 @@ def baseline_trajectories_key(task: TaskSpec) -> dg.AssetKey:
 
 def baseline_episodes_key(task: TaskSpec) -> dg.AssetKey:
     return dg.AssetKey([task.key_prefix, BASELINE_EPISODES_STAGE])
-
-
-def _fail(context: dg.AssetExecutionContext, exc: AffordGenError) -> dg.Failure:
-    line = " ".join(str(exc).split())
-    context.log.error(line)
-    return dg.Failure(description=line, allow_retries=False)
 
 
 def build_baseline_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
@@ -114,7 +109,7 @@ def build_baseline_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
                     raise AffordGenError(f"{task.name}/{method}: every mesh failed; the first: "
                                          f"{summary.meshes[0]['error']}")
         except AffordGenError as exc:
-            raise _fail(context, exc) from None
+            raise one_line_failure(context, exc) from None
         record = summary.to_json()
         failures: dict[str, int] = {}
         for row in summary.meshes:
@@ -183,7 +178,7 @@ def build_baseline_episodes(task: TaskSpec) -> dg.AssetsDefinition:
                 if not summaries:
                     raise AffordGenError(f"{trajectories_dir}: no successful {method} trajectory to render")
         except AffordGenError as exc:
-            raise _fail(context, exc) from None
+            raise one_line_failure(context, exc) from None
         metadata: dict[str, object] = {
             "method": method,
             "meshes": len(summaries),

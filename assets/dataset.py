@@ -14,6 +14,7 @@ from affordgen_ops.conventions import DATASET_RECIPES, TaskSpec, mesh_split
 from affordgen_ops.errors import AffordGenError
 from assets.baselines import baseline_dataset_dep, baseline_episode_folders
 from assets.episodes import EPISODES_STAGE, episodes_asset_key
+from assets.failures import one_line_failure
 from assets.partitions import dataset_partitions
 from assets.resources import StorageRoot
 
@@ -67,9 +68,7 @@ def build_dataset(task: TaskSpec) -> dg.AssetsDefinition:
                             "demos_per_mesh": recipe.demos_per_mesh, "seed": config.seed}, "split": split},
                 progress=lambda i, n: context.log.info(f"{task.name}/{recipe.key}: episode {i}/{n}"))
         except AffordGenError as exc:
-            line = " ".join(str(exc).split())
-            context.log.error(line)
-            raise dg.Failure(description=line, allow_retries=False) from None
+            raise one_line_failure(context, exc) from None
         return dg.MaterializeResult(metadata={
             "path": dg.MetadataValue.path(str(store)),
             "episodes": summary.episodes,

@@ -14,6 +14,7 @@ from affordgen_ops.conventions import TaskSpec
 from affordgen_ops.errors import AffordGenError
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import png_markdown
+from assets.failures import one_line_failure
 from assets.partitions import mesh_partitions
 from assets.resources import StorageRoot
 from assets.task_assets import SOURCE_STAGE
@@ -83,9 +84,7 @@ def build_episodes(task: TaskSpec) -> dg.AssetsDefinition:
                 progress=lambda i, r: context.log.info(f"{task.name}/{partition} episode {r['episode']}: "
                                                        f"{r['frames']} frames ({i} done)"))
         except AffordGenError as exc:
-            line = " ".join(str(exc).split())
-            context.log.error(line)
-            raise dg.Failure(description=line, allow_retries=False) from None
+            raise one_line_failure(context, exc) from None
         metadata: dict[str, object] = {
             "episodes": len(summary.episodes),
             "frames": summary.frames,

@@ -17,6 +17,7 @@ from affordgen_ops.conventions import MESH_EXTENSIONS, TaskSpec, mesh_partition_
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import png_markdown
+from assets.failures import one_line_failure
 from assets.partitions import dataset_partitions
 from assets.policy import POLICY_STAGE, policy_asset_key
 from assets.resources import MeshLibrary, StorageRoot
@@ -121,9 +122,7 @@ def build_evaluation(task: TaskSpec) -> dg.AssetsDefinition:
                 mcaps = [r.mcap for r in summary.results if r.mcap][:3]
                 metadata[f"{group}_mcaps"] = dg.MetadataValue.json(mcaps)
         except AffordGenError as exc:
-            line = " ".join(str(exc).split())
-            context.log.error(line)
-            raise dg.Failure(description=line, allow_retries=False) from None
+            raise one_line_failure(context, exc) from None
         return dg.MaterializeResult(metadata=metadata)
 
     return evaluation

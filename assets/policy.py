@@ -15,6 +15,7 @@ from affordgen_ops.errors import AffordGenError
 from affordgen_ops.storage import atomic_directory, write_bytes_atomic
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import png_markdown
+from assets.failures import one_line_failure
 from assets.partitions import dataset_partitions
 from assets.resources import StorageRoot
 
@@ -97,9 +98,7 @@ def build_policy(task: TaskSpec) -> dg.AssetsDefinition:
                 png = loss_curve_png(result.losses, f"{task.name}/{recipe} ({policy_config.preset})")
                 write_bytes_atomic(tmp / LOSS_CURVE_NAME, png)
         except AffordGenError as exc:
-            line = " ".join(str(exc).split())
-            context.log.error(line)
-            raise dg.Failure(description=line, allow_retries=False) from None
+            raise one_line_failure(context, exc) from None
         if result.resumed_from:
             context.log.info(f"{task.name}/{recipe}: resumed from the checkpoint at step {result.resumed_from}")
         return dg.MaterializeResult(metadata={

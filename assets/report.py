@@ -16,6 +16,7 @@ from affordgen_ops.report.build import OVERALL_SCOPE, REPORT_STAGE
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import png_markdown
 from assets.evaluation import evaluation_asset_key
+from assets.failures import one_line_failure
 from assets.resources import StorageRoot
 
 
@@ -37,12 +38,6 @@ def _metadata(output, title: str) -> dict:
     }
 
 
-def _fail(context: dg.AssetExecutionContext, exc: AffordGenError) -> dg.Failure:
-    line = " ".join(str(exc).split())
-    context.log.error(line)
-    return dg.Failure(description=line, allow_retries=False)
-
-
 def build_task_report(task: TaskSpec) -> dg.AssetsDefinition:
     @dg.asset(
         key=report_asset_key(task),
@@ -59,7 +54,7 @@ def build_task_report(task: TaskSpec) -> dg.AssetsDefinition:
         try:
             output = write_task_report(storage.root, task.name, storage.stage_dir(REPORT_STAGE, task.key_prefix))
         except AffordGenError as exc:
-            raise _fail(context, exc) from None
+            raise one_line_failure(context, exc) from None
         context.log.info(f"{task.name}: {output.evaluated} evaluated groups; report in {output.folder}")
         return dg.MaterializeResult(metadata=_metadata(output, f"{task.name} success per mesh"))
 
@@ -82,7 +77,7 @@ def build_overall_report() -> dg.AssetsDefinition:
         try:
             output = write_overall_report(storage.root, storage.stage_dir(REPORT_STAGE, OVERALL_SCOPE))
         except AffordGenError as exc:
-            raise _fail(context, exc) from None
+            raise one_line_failure(context, exc) from None
         context.log.info(f"{output.evaluated} evaluated groups over every task; report in {output.folder}")
         return dg.MaterializeResult(metadata=_metadata(output, "unseen success per task and recipe"))
 

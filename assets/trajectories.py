@@ -27,6 +27,7 @@ from affordgen_ops.storage import atomic_directory
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
+from assets.failures import one_line_failure
 from assets.partitions import mesh_partitions
 from assets.resources import StorageRoot
 from assets.task_assets import CORRESPONDENCE_STAGE, SOURCE_STAGE
@@ -150,9 +151,7 @@ def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
                 png = outcomes_png(summary)
                 (tmp / PICTURE_NAME).write_bytes(png)
         except AffordGenError as exc:
-            line = " ".join(str(exc).split())
-            context.log.error(line)
-            raise dg.Failure(description=line, allow_retries=False) from None
+            raise one_line_failure(context, exc) from None
         failures = dict(summary.failures_by_reason)
         metadata: dict[str, object] = {
             "content_hash": target.summary["content_hash"],

@@ -23,7 +23,6 @@ reports trajectories per second per core with and without the check, and where t
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import multiprocessing
 import os
@@ -54,15 +53,9 @@ def _single_thread() -> None:
 
 def _meshes(category: str, count: int, out_dir: Path) -> list:
     """``count`` generated meshes (canonical frame, true keypoints) of ``category``, written to ``out_dir``."""
-    from affordgen_ops.meshes.generators import GeneratorError
-    from affordgen_ops.sim.assets import generated_asset
+    from affordgen_ops.sim.assets import generated_assets
 
-    assets, seed = [], MESH_SEED0
-    while len(assets) < count and seed < MESH_SEED0 + 10 * count:
-        with contextlib.suppress(GeneratorError):
-            assets.append(generated_asset(category, seed, out_dir))
-        seed += 1
-    return assets
+    return generated_assets(category, count, out_dir, MESH_SEED0)
 
 
 def run_unit(task: str, mesh_index: int, args: dict) -> list[dict]:

@@ -15,7 +15,6 @@ ended has no keypoint verdict and is counted apart, as ``early end``).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
@@ -29,15 +28,10 @@ MESH_SEED0 = 3000
 
 
 def _meshes(category: str, count: int, out_dir: Path) -> list:
-    from affordgen_ops.meshes.generators import GeneratorError
-    from affordgen_ops.sim.assets import generated_asset
+    """``count`` generated meshes (canonical frame, true keypoints) of ``category``, written to ``out_dir``."""
+    from affordgen_ops.sim.assets import generated_assets
 
-    assets, seed = [], MESH_SEED0
-    while len(assets) < count and seed < MESH_SEED0 + 10 * count:
-        with contextlib.suppress(GeneratorError):
-            assets.append(generated_asset(category, seed, out_dir))
-        seed += 1
-    return assets
+    return generated_assets(category, count, out_dir, MESH_SEED0)
 
 
 def run_task(task: str, meshes: int, poses: int, seed: int, storage: Path) -> list[dict]:

@@ -134,14 +134,15 @@ def code_location_origin():
     return origin
 
 
-def launch_job_run(job_name: str, partition: str, instance: dg.DagsterInstance,
+def launch_job_run(job_name: str, partition: str | None, instance: dg.DagsterInstance,
                    asset_selection: list[dg.AssetKey] | None = None, run_config: dict | None = None,
                    tags: dict[str, str] | None = None) -> dg.ExecutionResult:
     """Run one partition of a job of the code location, as an ordinary run of that job, and wait for it.
 
     The job is reconstructed from ``pipelines.definitions`` (so the multiprocess executor can run its
     steps in child processes), and the run records the code location's origin, like a run the UI
-    launches. ``asset_selection`` runs a subset; None runs every asset of the job.
+    launches. ``asset_selection`` runs a subset; None runs every asset of the job. ``partition`` None runs
+    unpartitioned assets (the reports).
     """
     from dagster._core.definitions.reconstruct import ReconstructableJob, ReconstructableRepository
     from dagster._core.definitions.repository_definition import SINGLETON_REPOSITORY_NAME
@@ -164,7 +165,8 @@ def launch_job_run(job_name: str, partition: str, instance: dg.DagsterInstance,
     run = instance.create_run_for_job(
         job_def=job_def,
         run_config=run_config,
-        tags={**job_def.get_tags_for_partition_key(partition, selection), **(tags or {})},
+        tags={**(job_def.get_tags_for_partition_key(partition, selection) if partition is not None else {}),
+              **(tags or {})},
         asset_selection=selection,
         remote_job_origin=RemoteJobOrigin(repository, job_name),
         job_code_origin=recon_job.get_python_origin(),

@@ -204,32 +204,6 @@ def _latest_metadata(instance: dg.DagsterInstance, key: dg.AssetKey, partition: 
     return {k: v.value for k, v in records[0].asset_materialization.metadata.items()} if records else {}
 
 
-def _launch(job_name: str, partition: str | None, instance: dg.DagsterInstance, keys: list[dg.AssetKey],
-            run_config: dict, tags: dict[str, str]) -> dg.ExecutionResult:
-    """``commands.launch_job_run``; an unpartitioned selection (the reports) gets no partition tags."""
-    from pipelines.commands import launch_job_run
-
-    if partition is not None:
-        return launch_job_run(job_name, partition, instance, keys, run_config, tags)
-    from dagster._core.definitions.reconstruct import ReconstructableRepository
-    from dagster._core.definitions.repository_definition import SINGLETON_REPOSITORY_NAME
-    from dagster._core.execution.api import execute_run
-    from dagster._core.remote_origin import RemoteJobOrigin, RemoteRepositoryOrigin
-
-    from pipelines.commands import PROJECT_ROOT, code_location_origin
-
-    recon_job = ReconstructableRepository.for_module(
-        "pipelines.definitions", "defs", str(PROJECT_ROOT)).get_reconstructable_job(job_name)
-    job_def = recon_job.get_definition()
-    recon_job = recon_job.get_subset(asset_selection=frozenset(keys))
-    run = instance.create_run_for_job(
-        job_def=job_def, run_config=run_config, tags=tags, asset_selection=frozenset(keys),
-        remote_job_origin=RemoteJobOrigin(RemoteRepositoryOrigin(code_location_origin(), SINGLETON_REPOSITORY_NAME),
-                                          job_name),
-        job_code_origin=recon_job.get_python_origin())
-    return execute_run(recon_job, run, instance, raise_on_error=False)
-
-
 def _source_needs_recording(storage: Path, task: str, episodes: int) -> bool:
     """Record anew unless ``episodes`` source demonstrations with camera clouds are there."""
     from affordgen_ops.demos import read_demo
@@ -257,7 +231,7 @@ def run_protocol(preset: ProtocolPreset, eval_seed: int = 0, eval_meshes: Path |
     from tqdm import tqdm
 
     from affordgen_ops.report import read_task_results
-    from pipelines.commands import Freshness, failure_line, sync_partitions
+    from pipelines.commands import Freshness, failure_line, launch_job_run, sync_partitions
     from pipelines.definitions import defs
 
     start = time.monotonic()
@@ -289,7 +263,7 @@ def run_protocol(preset: ProtocolPreset, eval_seed: int = 0, eval_meshes: Path |
                 if run.ops:
                     config["ops"] = run.ops
                 began = time.monotonic()
-                result = _launch(run.job, run.partition, instance, keys, config,
+                result = launch_job_run(run.job, run.partition, instance, keys, config,
                                  {"affordgen/launched_by": f"affordgen protocol --preset {preset.name}"})
                 run.seconds = time.monotonic() - began
                 run.status = "ran" if result.success else "failed"

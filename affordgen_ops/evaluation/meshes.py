@@ -12,8 +12,6 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from affordgen_ops.conventions import mesh_partition_key
 from affordgen_ops.errors import MeshInputError
 
@@ -35,7 +33,7 @@ def mesh_names(paths: list[Path]) -> list[str]:
 def evaluation_asset(mesh: EvaluationMesh, category: str, cache_dir: Path | None = None):
     """The ``ObjectAsset`` of ``mesh``: canonicalised (sidecar transform if any), cached; keypoints only if true."""
     from affordgen_ops.sidecar import read_sidecar_for, sidecar_path
-    from affordgen_ops.sim.assets import ObjectAsset, asset_from_mesh_file, default_cache_dir
+    from affordgen_ops.sim.assets import ObjectAsset, asset_from_mesh_file, default_cache_dir, raw_to_canonical
 
     path = Path(mesh.path)
     if not path.is_file():
@@ -51,14 +49,8 @@ def evaluation_asset(mesh: EvaluationMesh, category: str, cache_dir: Path | None
     from affordgen_ops.storage import write_bytes_atomic
 
     raw = load_mesh(path)
-    if sidecar is not None and sidecar.raw_to_canonical is not None:
-        transform = np.asarray(sidecar.raw_to_canonical, dtype=float)
-    else:
-        from affordgen_ops.canonicalisation import canonicalize
-
-        transform = np.asarray(canonicalize(raw, category).raw_to_canonical, dtype=float)
     canonical = raw.copy()
-    canonical.apply_transform(transform)
+    canonical.apply_transform(raw_to_canonical(raw, category, sidecar))
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     out = root / category / f"{path.stem}-{content_hash(path)[:12]}-physics" / "mesh.obj"
     if not out.exists():

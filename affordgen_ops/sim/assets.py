@@ -9,6 +9,7 @@ otherwise, and written to a cache folder so that its convex decomposition can si
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 from dataclasses import dataclass, field
@@ -116,6 +117,15 @@ def default_cache_dir() -> Path:
     return (Path(root) if root else PROJECT_ROOT / "storage") / "sim_objects"
 
 
+def raw_to_canonical(mesh: trimesh.Trimesh, category: str, sidecar) -> np.ndarray:
+    """The 4x4 raw-to-canonical transform: the sidecar's where it gives one, else canonicalisation's."""
+    if sidecar is not None and sidecar.raw_to_canonical is not None:
+        return np.asarray(sidecar.raw_to_canonical, dtype=float)
+    from affordgen_ops.canonicalisation import canonicalize
+
+    return np.asarray(canonicalize(mesh, category).raw_to_canonical, dtype=float)
+
+
 def asset_from_mesh_file(
     mesh_path: Path,
     category: str,
@@ -141,12 +151,7 @@ def asset_from_mesh_file(
     sidecar = read_sidecar_for(mesh_path)
     if sidecar is not None and sidecar.category not in (None, category):
         raise MeshInputError(sidecar_path(mesh_path), f"sidecar says category {sidecar.category!r}, not {category!r}")
-    if sidecar is not None and sidecar.raw_to_canonical is not None:
-        transform = np.asarray(sidecar.raw_to_canonical, dtype=float)
-    else:
-        from affordgen_ops.canonicalisation import canonicalize
-
-        transform = np.asarray(canonicalize(mesh, category).raw_to_canonical, dtype=float)
+    transform = raw_to_canonical(mesh, category, sidecar)
     canonical = mesh.copy()
     canonical.apply_transform(transform)
     if keypoints is None:
@@ -212,6 +217,19 @@ def generated_asset(
     return asset_from_canonical(
         out, category, keypoints, name=f"{category}_generated_{seed:03d}", decomposition=decomposition
     )
+
+
+def generated_assets(category: str, count: int, out_dir: Path, first_seed: int) -> list[ObjectAsset]:
+    """``count`` generated meshes of ``category`` from ``first_seed`` on, skipping the seeds the generator
+    refuses (at most ten seeds tried per mesh): the benchmarks' fixed, reproducible mesh sets."""
+    from affordgen_ops.meshes.generators import GeneratorError
+
+    assets, seed = [], first_seed
+    while len(assets) < count and seed < first_seed + 10 * count:
+        with contextlib.suppress(GeneratorError):
+            assets.append(generated_asset(category, seed, out_dir))
+        seed += 1
+    return assets
 
 
 def fixture_asset(
