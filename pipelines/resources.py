@@ -2,8 +2,8 @@
 
 ``AFFORDGEN_DEPLOYMENT`` picks the deployment (``local``, the default, or ``ci``); the folders come
 from ``AFFORDGEN_MESH_LIBRARY`` and ``AFFORDGEN_STORAGE_ROOT`` when set, else from the project.
-A cluster points these at shared storage and swaps the run launcher / executor in dagster.yaml,
-not in code.
+A cluster points these at shared storage, ``dagster.yaml`` at Postgres, and ``AFFORDGEN_EXECUTOR=dask``
+at its Dask scheduler (``pipelines.executors``, docs/deployment.md): no code changes.
 """
 
 from __future__ import annotations
@@ -31,12 +31,15 @@ def default_resources() -> dict[str, dg.ConfigurableResource]:
 
 
 def default_executor() -> dg.ExecutorDefinition:
-    """Multiprocess locally (one step per core); in-process in CI, where runs are small.
+    """The jobs' executor (``pipelines.executors``): its mode comes from the deployment, not from code.
 
-    ``AFFORDGEN_EXECUTOR=in_process`` runs the steps in the launching process whatever the deployment:
-    ``affordgen pipeline demo`` sets it, since its many small runs would otherwise each start a Python
-    process per step (seconds each) and load the feature model again in every one.
+    Multiprocess locally (one step per core); in process in CI, where runs are small;
+    ``AFFORDGEN_EXECUTOR`` (``multiprocess``, ``in_process`` or ``dask``) overrides both.
+    ``affordgen pipeline demo`` sets ``in_process`` unless it is set, since its many small runs would
+    otherwise each start a Python process per step (seconds each) and load the feature model again in
+    every one. ``dask`` sends each step to the scheduler at ``AFFORDGEN_DASK_SCHEDULER``
+    (docs/deployment.md); a run's ``execution`` config overrides the default.
     """
-    if deployment() == "ci" or os.environ.get("AFFORDGEN_EXECUTOR") == "in_process":
-        return dg.in_process_executor
-    return dg.multiprocess_executor.configured({"max_concurrent": max(1, (os.cpu_count() or 2))})
+    from pipelines.executors import affordgen_executor
+
+    return affordgen_executor()

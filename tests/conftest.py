@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -10,8 +13,15 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parent.parent
 REAL_MESHES = REPO_ROOT / "data" / "real_meshes"  # provenance and licences: its README.md
 
-# Tests never touch the user's instance or storage.
+# The PostgreSQL fixtures of the deployment tests (postgres_server, postgres_url).
+pytest_plugins = ["deployment_servers"]
+
+# Tests never touch the user's instance or storage, nor the user's collision cache (one per session,
+# shared by the session's processes: a mesh's hulls are computed once per run of the suite).
 os.environ.setdefault("AFFORDGEN_DEPLOYMENT", "ci")
+if "AFFORDGEN_COLLISION_CACHE" not in os.environ:
+    os.environ["AFFORDGEN_COLLISION_CACHE"] = tempfile.mkdtemp(prefix="affordgen-collision-")
+    atexit.register(shutil.rmtree, os.environ["AFFORDGEN_COLLISION_CACHE"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
