@@ -73,12 +73,14 @@ def build_canonical_meshes_asset(category: str) -> dg.AssetsDefinition:
         try:
             entry = mesh_library.resolve(category, partition)
             context.log.info(f"canonicalising {entry.path} ({category})")
-            output = canonical_store.canonicalise_entry(
-                entry,
-                storage.stage_dir(STAGE, category, partition),
-                estimator=config.estimator,
-                size_range=(config.size_min_m, config.size_max_m),
-            )
+            # canonicalise_entry writes its folder atomically; a shared root gets it published after
+            with storage.output_target(STAGE, category, partition) as out_dir:
+                output = canonical_store.canonicalise_entry(
+                    entry,
+                    out_dir,
+                    estimator=config.estimator,
+                    size_range=(config.size_min_m, config.size_max_m),
+                )
         except AffordGenError as exc:
             context.log.error(str(exc))
             raise dg.Failure(description=str(exc), allow_retries=False) from None
@@ -113,7 +115,8 @@ def build_canonical_meshes_asset(category: str) -> dg.AssetsDefinition:
         return dg.MaterializeResult(
             metadata={
                 "source_file": dg.MetadataValue.path(str(entry.path)),
-                "canonical_mesh": dg.MetadataValue.path(str(output.mesh_path)),
+                "canonical_mesh": dg.MetadataValue.path(storage.location(STAGE, category, partition,
+                                                                         output.mesh_path.name)),
                 "content_hash": output.content_hash,
                 "unit": str(summary.get("unit", "")),
                 "scale": float(summary["scale"]),

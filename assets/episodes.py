@@ -65,24 +65,29 @@ def build_episodes(task: TaskSpec) -> dg.AssetsDefinition:
         from affordgen_ops.task_source import DEMOS_DIR
 
         partition = context.partition_key
-        parquet = storage.stage_dir(TRAJECTORIES_STAGE, task.key_prefix, partition) / PARQUET_NAME
-        out_dir = storage.stage_dir(EPISODES_STAGE, task.key_prefix, partition)
         try:
             content_hash, mesh_file = None, None  # without a canonical record: the parquet's own mesh_file
-            canonical_dir = storage.stage_dir(CANONICAL_STAGE, task.category, partition)
-            if canonical_dir.exists():
+            # local copies of the inputs (a shared root's are fetched; a missing optional one is None)
+            canonical_dir = storage.input_dir(CANONICAL_STAGE, task.category, partition, required=False)
+            if canonical_dir is not None:
                 canonical = read_canonical(canonical_dir)
                 content_hash, mesh_file = canonical.summary.get("content_hash"), canonical.mesh_path
-            if not parquet.is_file():
-                raise AffordGenError(f"{parquet}: no trajectories for {partition} (materialise "
+            trajectories_dir = storage.input_dir(TRAJECTORIES_STAGE, task.key_prefix, partition, required=False)
+            parquet = trajectories_dir / PARQUET_NAME if trajectories_dir is not None else None
+            if parquet is None or not parquet.is_file():
+                raise AffordGenError(f"{storage.location(TRAJECTORIES_STAGE, task.key_prefix, partition, PARQUET_NAME)}"
+                                     f": no trajectories for {partition} (materialise "
                                      f"{task.key_prefix}/trajectories for it first)")
-            summary = render_episodes(
-                task.name, parquet, storage.stage_dir(SOURCE_STAGE, task.name) / DEMOS_DIR, out_dir,
-                RenderConfig(include_failures=config.include_failures, occlude_goal=config.occlude_goal,
-                             seed=config.seed, goal_draw=config.goal_draw, pixel_stride=config.pixel_stride),
-                mesh_file=mesh_file, mesh_content_hash=content_hash,
-                progress=lambda i, r: context.log.info(f"{task.name}/{partition} episode {r['episode']}: "
-                                                       f"{r['frames']} frames ({i} done)"))
+            source_dir = storage.input_dir(SOURCE_STAGE, task.name)
+            # render_episodes writes its folder atomically itself; a shared root gets it published after
+            with storage.output_target(EPISODES_STAGE, task.key_prefix, partition) as out_dir:
+                summary = render_episodes(
+                    task.name, parquet, source_dir / DEMOS_DIR, out_dir,
+                    RenderConfig(include_failures=config.include_failures, occlude_goal=config.occlude_goal,
+                                 seed=config.seed, goal_draw=config.goal_draw, pixel_stride=config.pixel_stride),
+                    mesh_file=mesh_file, mesh_content_hash=content_hash,
+                    progress=lambda i, r: context.log.info(f"{task.name}/{partition} episode {r['episode']}: "
+                                                           f"{r['frames']} frames ({i} done)"))
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
         metadata: dict[str, object] = {
@@ -91,7 +96,7 @@ def build_episodes(task: TaskSpec) -> dg.AssetsDefinition:
             "frames_per_s": round(summary.frames_per_s, 1),
             "seconds": round(summary.seconds, 2),
             "timings_s": dg.MetadataValue.json({k: round(v, 3) for k, v in summary.timings_s.items()}),
-            "path": dg.MetadataValue.path(str(out_dir)),
+            "path": dg.MetadataValue.path(storage.location(EPISODES_STAGE, task.key_prefix, partition)),
             "files": dg.MetadataValue.json([p.name for p in summary.files]),
         }
         if content_hash:

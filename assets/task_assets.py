@@ -24,7 +24,6 @@ from affordgen_ops.correspondence import (
 from affordgen_ops.correspondence import code_version as correspondence_code_version
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.previews import render_views_png
-from affordgen_ops.storage import atomic_directory
 from affordgen_ops.task_source import (
     DEMOS_DIR,
     prepare_task_source,
@@ -77,18 +76,21 @@ def source_demos(
     context: dg.AssetExecutionContext, config: SourceDemosConfig, mesh_library: MeshLibrary, storage: StorageRoot
 ) -> dg.MaterializeResult:
     task = task_spec(context.partition_key)
-    out_dir = storage.stage_dir(SOURCE_STAGE, task.name)
+    out_location = storage.location(SOURCE_STAGE, task.name)
     try:
         entry = source_entry(task, mesh_library.path, config.source_key or None)
-        previous = _recorded_source(out_dir)
-        with atomic_directory(out_dir) as tmp:  # the whole source, or nothing (the previous one stays)
+        # the previous source (a local copy on a shared root; its own folder on a local one)
+        previous_dir = storage.input_dir(SOURCE_STAGE, task.name, required=False)
+        previous = _recorded_source(previous_dir) if previous_dir is not None else None
+        # the whole source, or nothing (the previous one stays): renamed into place, or published
+        with storage.output_dir(SOURCE_STAGE, task.name) as tmp:
             prepared = prepare_task_source(task, entry, tmp)
             if config.episodes <= 0 and previous is not None:
-                recorded = _keep_recorded_demos(task, out_dir, previous, prepared, tmp, context.log.info)
+                recorded = _keep_recorded_demos(task, previous_dir, previous, prepared, tmp, context.log.info)
             else:
                 recorded = record_task_demos(prepared, tmp, config.episodes, config.seed, context.log.info,
                                              point_cloud=config.point_clouds)
-        source = read_task_source(out_dir)
+        source = read_task_source(storage.input_dir(SOURCE_STAGE, task.name))
     except AffordGenError as exc:
         context.log.error(str(exc))
         raise dg.Failure(description=str(exc), allow_retries=False) from None
@@ -106,7 +108,7 @@ def source_demos(
             "episodes": recorded.get("num_episodes", 0),
             "episodes_kept": bool(recorded.get("kept", False)),
             "expert_success_rate": float(recorded.get("success_rate", 0.0)),
-            "source_demo": dg.MetadataValue.path(str(out_dir / DEMOS_DIR / demo_name) if demo_name else "none"),
+            "source_demo": dg.MetadataValue.path(f"{out_location}/{DEMOS_DIR}/{demo_name}" if demo_name else "none"),
             "next_step": dg.MetadataValue.md(
                 f"{recorded.get('num_episodes', 0)} demonstration(s): `{task.key_prefix}/trajectories` can run."
                 if demo_name else
@@ -204,8 +206,8 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
     ) -> dg.MaterializeResult:
         partition = context.partition_key
         try:
-            source = read_task_source(storage.stage_dir(SOURCE_STAGE, task.name))
-            target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
+            source = read_task_source(storage.input_dir(SOURCE_STAGE, task.name))
+            target = read_canonical(storage.input_dir(CANONICAL_STAGE, task.category, partition))
             target_mesh = target.load_mesh()
             # the source arrives already turned into the target's frame (TaskSource.alignment)
             library_config = config_for_aligned(task.source_category, task.category, config.to_library())
@@ -221,7 +223,7 @@ def build_keypoint_correspondences(task: TaskSpec) -> dg.AssetsDefinition:
                                  title=f"{task.name} {partition}")
         record = {"task": task.name, "mesh": partition, "content_hash": target.summary["content_hash"],
                   **result.to_json(votes=True)}
-        with atomic_directory(storage.stage_dir(CORRESPONDENCE_STAGE, task.key_prefix, partition)) as tmp:
+        with storage.output_dir(CORRESPONDENCE_STAGE, task.key_prefix, partition) as tmp:
             (tmp / "correspondence.json").write_text(json.dumps(record, indent=1) + "\n")
             (tmp / "picture.png").write_bytes(png)
         metadata: dict[str, object] = {
