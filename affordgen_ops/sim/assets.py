@@ -4,7 +4,9 @@ Every task accepts any mesh of its category through an ``ObjectAsset``: the mesh
 category's canonical frame (metres, z up, resting on z = 0) and the named keypoints in that frame.
 A mesh file in its raw frame (a library file, a user's file) is put into the canonical frame first,
 with the ground-truth ``raw_to_canonical`` of its sidecar when it has one and by canonicalisation
-otherwise, and written to a cache folder so that its convex decomposition can sit beside it.
+otherwise, and written to a cache folder so that its convex decomposition can sit beside it. The
+decomposition itself is cached by content (``sim.convex.collision_cache_dir``): the same mesh written to
+another folder, by another command or process, reads it instead of running CoACD again.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import trimesh
 
 from affordgen_ops.conventions import BUNDLED_MESH_LIBRARY, KEYPOINTS, MANIPULATED_CATEGORIES, default_source_key
 from affordgen_ops.errors import AffordGenError, MeshInputError
-from affordgen_ops.sim.convex import DEFAULT_DECOMPOSITION, DecompositionConfig
+from affordgen_ops.sim.convex import DecompositionConfig, default_decomposition
 from affordgen_ops.storage import write_bytes_atomic, write_json_atomic
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -48,7 +50,12 @@ class ObjectAsset:
     keypoints: dict[str, np.ndarray] = field(hash=False, compare=False)  #: canonical frame
     name: str = ""  #: e.g. the mesh's partition key; shown in names and records
     mass_kg: float | None = None  #: None: the category's default
-    decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
+    #: None: the category's default (``sim.convex.default_decomposition``), set on creation
+    decomposition: DecompositionConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.decomposition is None:
+            object.__setattr__(self, "decomposition", default_decomposition(self.category))
 
     @property
     def mass(self) -> float:
@@ -95,7 +102,7 @@ def asset_from_canonical(
     category: str,
     keypoints: dict[str, np.ndarray],
     name: str = "",
-    decomposition: DecompositionConfig = DEFAULT_DECOMPOSITION,
+    decomposition: DecompositionConfig | None = None,
 ) -> ObjectAsset:
     """An asset from a mesh already in the canonical frame (e.g. the canonical-mesh store's ``mesh.obj``)."""
     mesh_path = Path(mesh_path)
@@ -112,7 +119,9 @@ def asset_from_canonical(
 
 
 def default_cache_dir() -> Path:
-    """Where canonicalised copies of raw mesh files (and their hulls) go: ``<storage>/sim_objects``."""
+    """Where canonicalised copies of raw mesh files (and a copy of their hulls) go: ``<storage>/sim_objects``.
+
+    The hulls' own cache, shared by every folder, is ``sim.convex.collision_cache_dir()``."""
     root = os.environ.get("AFFORDGEN_STORAGE_ROOT")
     return (Path(root) if root else PROJECT_ROOT / "storage") / "sim_objects"
 
@@ -131,7 +140,7 @@ def asset_from_mesh_file(
     category: str,
     cache_dir: Path | None = None,
     keypoints: dict[str, np.ndarray] | None = None,
-    decomposition: DecompositionConfig = DEFAULT_DECOMPOSITION,
+    decomposition: DecompositionConfig | None = None,
 ) -> ObjectAsset:
     """An asset from a mesh file in its raw frame: canonicalised (sidecar transform if any) and cached.
 
@@ -186,7 +195,7 @@ def source_asset(
     category: str,
     library: Path | None = None,
     cache_dir: Path | None = None,
-    decomposition: DecompositionConfig = DEFAULT_DECOMPOSITION,
+    decomposition: DecompositionConfig | None = None,
 ) -> ObjectAsset:
     """The source mesh of ``category``: index 000 of the bundled library, canonicalised by its sidecar.
 
@@ -200,7 +209,7 @@ def source_asset(
 
 
 def generated_asset(
-    category: str, seed: int, out_dir: Path, decomposition: DecompositionConfig = DEFAULT_DECOMPOSITION
+    category: str, seed: int, out_dir: Path, decomposition: DecompositionConfig | None = None
 ) -> ObjectAsset:
     """The generator's mesh of ``category`` at ``seed`` (canonical frame, true keypoints), written to ``out_dir``."""
     from affordgen_ops.meshes.generators import generate
@@ -233,7 +242,7 @@ def generated_assets(category: str, count: int, out_dir: Path, first_seed: int) 
 
 
 def fixture_asset(
-    category: str, out_dir: Path, decomposition: DecompositionConfig = DEFAULT_DECOMPOSITION
+    category: str, out_dir: Path, decomposition: DecompositionConfig | None = None
 ) -> ObjectAsset:
     """The stand-in shape of ``affordgen_ops.sim.fixtures`` written to ``out_dir``, as an asset."""
     from affordgen_ops.sim.fixtures import fixture

@@ -17,6 +17,13 @@ MimicGen does per subtask, the run re-measures the grip in the simulator and re-
 when the gripper has closed (the carry and the skill), and again when the carry arrives (the skill,
 with a short corrective move, if the measured grip moves the function point by more than
 ``PlanConfig.regrasp_tolerance_m``).
+
+Speed (``fast``, the default; ``fast=False`` runs the earlier code path, for before/after measurements).
+The recorder reads the step's contact forces in one pass over the scene's contacts, each looked up by its
+two bodies, instead of one full pass per pair through ManiSkill (4 pairs a step per object: most of the
+recording's time), and each segment's actions become one tensor before stepping, not one conversion
+per step. The recorded states are the same: the same contacts summed in the same order
+(``tests/test_mesh_setup_cache.py`` compares both paths step by step and a whole generated parquet).
 """
 
 from __future__ import annotations
@@ -79,10 +86,11 @@ class Recorder:
     """Collects the observed state of the environment, one call per control step.
 
     It reads SAPIEN's own poses (position + wxyz quaternion) rather than ManiSkill's batched tensors:
-    the same values, a hundred times cheaper, which matters at hundreds of steps per episode.
+    the same values, a hundred times cheaper, which matters at hundreds of steps per episode. ``fast``
+    reads every contact force a step needs in one pass over the scene's contacts.
     """
 
-    def __init__(self, env, capacity: int) -> None:
+    def __init__(self, env, capacity: int, fast: bool = True) -> None:
         u = env.unwrapped
         self.u = u
         self.rows = {k: np.zeros((capacity, w), dtype=np.float64) for k, w in observed_fields(len(u.objects)).items()}
@@ -93,6 +101,41 @@ class Recorder:
         self.objects = [obj._objs[0] for obj in u.objects]
         self.goal = u.goal._objs[0]
         self.fingers = (u.agent.finger1_link, u.agent.finger2_link)
+        self.fast = fast
+        #: the pairs recorded each step, in the order ``_step_forces`` returns them
+        self.pairs = [pair for obj in u.objects
+                      for pair in ((self.fingers[0], obj), (self.fingers[1], obj), (obj, u.goal),
+                                   (obj, u.table_scene.table))]
+        #: (body, body) of a contact -> the pairs it adds to, with the sign it adds with. SAPIEN hands out
+        #: the same Python object for a body every time (held here), so the lookup is one dict access.
+        self._wanted: dict[tuple, list[tuple[int, float]]] = {}
+        for k, (a, b) in enumerate(self.pairs):
+            ia, ib = a._bodies[0], b._bodies[0]
+            self._wanted.setdefault((ia, ib), []).append((k, 1.0))
+            self._wanted.setdefault((ib, ia), []).append((k, -1.0))
+
+    def _step_forces(self) -> list[float]:
+        """The magnitude of each of ``pairs``' contact force now (N).
+
+        Fast: one pass over the scene's contacts, each looked up by its two bodies, its points' impulses
+        added in the order ManiSkill's pairwise query adds them (``np.sum`` over a few rows adds them one
+        after the other), without its one full pass per pair."""
+        if not self.fast:
+            return [self._force(a, b) for a, b in self.pairs]
+        total = np.zeros((len(self.pairs), 3))
+        wanted = self._wanted
+        for contact in self.u.scene.px.get_contacts():
+            hits = wanted.get(tuple(contact.bodies))
+            if hits:
+                points = contact.points
+                if not points:
+                    continue  # no impulse to add
+                impulse = points[0].impulse
+                for point in points[1:]:
+                    impulse = impulse + point.impulse
+                for k, sign in hits:
+                    total[k] += sign * impulse
+        return (np.linalg.norm(total, axis=1) / self.u.scene.px.timestep).tolist()
 
     def _force(self, a, b) -> float:
         return float(np.linalg.norm(self.u.scene.get_pairwise_contact_forces(a, b)[0].cpu().numpy()))
@@ -100,7 +143,7 @@ class Recorder:
     def __call__(self) -> None:
         if self.n == len(self.rows["qpos"]):
             self.rows = {k: np.vstack([v, np.zeros_like(v)]) for k, v in self.rows.items()}
-        u, t, r = self.u, self.n, self.rows
+        t, r = self.n, self.rows
         qpos = self.articulation.qpos
         r["qpos"][t] = qpos
         for key, entity in (("ee_pose", self.tcp), ("object_pose", self.object), ("goal_pose", self.goal)):
@@ -108,17 +151,17 @@ class Recorder:
             r[key][t, :3] = pose.p
             r[key][t, 3:] = pose.q
         r["gripper_width"][t] = qpos[-2] + qpos[-1]
-        obj = u.objects[0]
-        r["grasped"][t] = all(self._force(f, obj) >= GRASP_FORCE_N for f in self.fingers)
-        r["contact_goal"][t] = self._force(obj, u.goal) > 1e-3
-        r["contact_table"][t] = self._force(obj, u.table_scene.table) > 1e-3
-        for j in range(1, len(self.objects)):
-            pose, other = self.objects[j].pose, u.objects[j]
-            r[f"object_{j}_pose"][t, :3] = pose.p
-            r[f"object_{j}_pose"][t, 3:] = pose.q
-            r[f"object_{j}_grasped"][t] = all(self._force(f, other) >= GRASP_FORCE_N for f in self.fingers)
-            r[f"object_{j}_contact_goal"][t] = self._force(other, u.goal) > 1e-3
-            r[f"object_{j}_contact_table"][t] = self._force(other, u.table_scene.table) > 1e-3
+        forces = self._step_forces()
+        for j in range(len(self.objects)):
+            left, right, goal, table = forces[4 * j: 4 * j + 4]
+            prefix = "" if j == 0 else f"object_{j}_"
+            if j:
+                pose = self.objects[j].pose
+                r[f"object_{j}_pose"][t, :3] = pose.p
+                r[f"object_{j}_pose"][t, 3:] = pose.q
+            r[prefix + "grasped"][t] = left >= GRASP_FORCE_N and right >= GRASP_FORCE_N
+            r[prefix + "contact_goal"][t] = goal > 1e-3
+            r[prefix + "contact_table"][t] = table > 1e-3
         self.n += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -151,11 +194,12 @@ def drive_lag_s(env) -> float:
 class _Run:
     """Steps the environment through planned segments, recording every step."""
 
-    def __init__(self, env, lead_s: float, capacity: int = 1024) -> None:
+    def __init__(self, env, lead_s: float, capacity: int = 1024, fast: bool = True) -> None:
         self.env = env
         self.u = env.unwrapped
         self.lead_s = lead_s
-        self.recorder = Recorder(env, capacity)
+        self.fast = fast
+        self.recorder = Recorder(env, capacity, fast)
         self.segments: list[PlannedSegment] = []
         self.actions: list[np.ndarray] = []
         self.seconds = 0.0
@@ -167,7 +211,13 @@ class _Run:
         actions = EpisodePlan(segments, np.eye(4), float(self.u.control_timestep)).actions(self.lead_s)
         self.segments.extend(segments)
         self.actions.append(actions)
-        for action in actions:
+        if self.fast:  # one conversion per segment (the same float32 values ManiSkill converts each step to)
+            import torch
+
+            steps = torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
+        else:
+            steps = actions
+        for action in steps:
             self.recorder()
             advance(self.env, action)
         self.seconds += time.perf_counter() - start
@@ -194,14 +244,14 @@ class _Run:
 
 
 def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose, seed: int,
-                lead_s: float = 0.0, fresh_scene: bool = True) -> Execution:
+                lead_s: float = 0.0, fresh_scene: bool = True, fast: bool = True) -> Execution:
     """Plan and run one episode on the object at ``pose``: closed loop if ``planner.config.closed_loop``.
 
     ``fresh_scene`` rebuilds the simulator's scene first (0.3-0.7 s): PhysX carries contact state from one
     episode into the next, so without it the same episode run after a different one can grasp a
     fraction of a millimetre differently and end differently; with it, an episode's outcome depends on
     its seed alone. A failed (re-)plan ends the run with reason ``ik`` or ``planning`` and the steps run
-    so far.
+    so far. ``fast``: the recorder's one-pass contacts (module docstring); False, the earlier code path.
     """
     import time
 
@@ -209,7 +259,7 @@ def run_episode(env, planner: EpisodePlanner, episode: Episode, pose: TablePose,
     config = planner.config
     planner.reseed(seed)
     env.reset(seed=seed, options={"object_pose": pose, "reconfigure": fresh_scene})
-    run = _Run(env, lead_s)
+    run = _Run(env, lead_s, fast=fast)
 
     def finish(success: bool, reason: str, detail: str, verdict=None, keypoint=None) -> Execution:
         return run.result(success, reason, detail, verdict, time.perf_counter() - start - run.seconds,
@@ -276,7 +326,7 @@ def _verdict(run: _Run, finish) -> Execution:
 
 
 def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], poses: list[TablePose], seed: int,
-                        lead_s: float = 0.0, fresh_scene: bool = True) -> Execution:
+                        lead_s: float = 0.0, fresh_scene: bool = True, fast: bool = True) -> Execution:
     """``run_episode`` for a task of several objects (shoe organizing): ``episodes[k]`` grasps and places
     object ``episodes[k].source.object_index``, in order, every object starting at its ``poses`` entry.
 
@@ -292,7 +342,7 @@ def run_objects_episode(env, planner: EpisodePlanner, episodes: list[Episode], p
     start = time.perf_counter()
     planner.reseed(seed)
     env.reset(seed=seed, options={"object_poses": list(poses), "reconfigure": fresh_scene})
-    run = _Run(env, lead_s)
+    run = _Run(env, lead_s, fast=fast)
     symmetry = planner.goal_symmetry
 
     def finish(success: bool, reason: str, detail: str, verdict=None, keypoint=None) -> Execution:
