@@ -16,6 +16,9 @@ library key for a file of the mesh library (``knife_001``), else its name's key 
 
 ``--json`` prints one object: ``yield`` (successes over attempts, all meshes), ``attempts``,
 ``successes``, ``failures_by_reason`` and ``meshes`` (per mesh: the same, its keypoints and its parquet).
+A mesh none of whose poses succeeded gets up to ``--retry-poses`` further poses (``trajectories.retry``:
+counted apart from the yield, a success folded into its parquet); ``retry`` in its record says what they
+gave, and ``why`` in one line when none succeeded.
 """
 
 from __future__ import annotations
@@ -43,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--storage", type=Path, help="storage root (default $AFFORDGEN_STORAGE_ROOT or ./storage)")
     parser.add_argument("--out", type=Path, help="output folder (default <storage>/generate/<task>)")
     parser.add_argument("--no-sim", action="store_true", help="plan only, without the simulation check")
+    parser.add_argument("--retry-poses", type=int, default=3,
+                        help="a mesh none of whose poses succeeded gets up to this many further poses, "
+                             "counted apart from the yield (default 3; 0: none)")
     parser.add_argument("--no-record", action="store_true",
                         help="fail instead of recording a source demonstration when the task has none")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -115,11 +121,21 @@ def _one_mesh(args: argparse.Namespace, spec, session, source_dir: Path, out_dir
             verdict = "ok" if outcome.success else f"{outcome.failure_reason}: {outcome.failure_detail}"
             print(f"  {name} {i + 1}/{n}: {verdict}", file=sys.stderr)
 
-    summary = generate_for_mesh(
-        args.task, session, target.mesh_path, {k: v["canonical"] for k, v in points.items()},
-        args.poses, args.seed, out_dir / "trajectories.parquet", mesh_name=name, config=config,
-        progress=progress)
-    return summary, points
+    keypoints = {k: v["canonical"] for k, v in points.items()}
+    parquet = out_dir / "trajectories.parquet"
+    summary = generate_for_mesh(args.task, session, target.mesh_path, keypoints, args.poses, args.seed, parquet,
+                                mesh_name=name, config=config, progress=progress)
+    retry = None
+    if config.simulate and not summary.successes and args.retry_poses > 0:  # no mesh left behind
+        from affordgen_ops.trajectories.retry import fold_retries, retry_other_poses
+
+        retry = retry_other_poses(args.task, session, target.mesh_path, keypoints, args.seed, args.retry_poses,
+                                  mesh_name=name, out_dir=out_dir / "retries", config=config,
+                                  earlier=[e.to_json() for e in summary.episodes])
+        fold_retries(parquet, [Path(p) for p in retry.parquets])
+        if retry.why:
+            print(f"affordgen: {retry.why}", file=sys.stderr)
+    return summary, points, retry
 
 
 def run_generate(args: argparse.Namespace) -> int:
@@ -142,7 +158,8 @@ def run_generate(args: argparse.Namespace) -> int:
     with GenerationSession(args.task, demos, config.planning) as session:
         for path, name in zip(args.mesh, _names(args.mesh, spec.category), strict=True):
             try:
-                summary, points = _one_mesh(args, spec, session, source_dir, out_root / name, path, name, config)
+                summary, points, retry = _one_mesh(args, spec, session, source_dir, out_root / name, path, name,
+                                                   config)
             except MeshInputError as exc:  # one bad file costs its own mesh only, in one line naming it
                 print(f"affordgen: error: {exc}", file=sys.stderr)
                 report[name] = {"mesh_file": str(path), "error": str(exc), "attempts": 0, "successes": 0}
@@ -150,6 +167,8 @@ def run_generate(args: argparse.Namespace) -> int:
             record = summary.to_json()
             record["mesh_file"] = str(path)
             record["keypoints"] = points
+            if retry is not None:
+                record["retry"] = {k: v for k, v in retry.to_json().items() if k != "episodes"}
             report[name] = record
             totals["attempts"] += summary.attempts
             totals["successes"] += summary.successes

@@ -6,6 +6,11 @@ and the poses a mesh gets depend on the seed and the mesh alone (``poses.sample_
 which other meshes exist. It reads the mesh's canonical record, its transferred keypoints and the task's
 source demonstrations; all the work is ``affordgen_ops.trajectories.generate_for_mesh``.
 
+No mesh left behind: a mesh without a success in its ``poses`` gets up to ``retry_poses`` further poses
+(``trajectories.retry``), written under ``retries/`` beside the parquet and counted apart from the yield;
+a successful one is folded into the parquet (``retry.fold_retries``) so the episodes stage renders it; a
+mesh that still has none says why in one line (metadata ``why_no_success``, and the run's log).
+
 A source without a successful demonstration fails the partition with one line saying how to record one
 (``source_demos`` records the expert only with ``episodes >= 1``): silently recording the expert here
 would make a trajectories run write into another asset's folder, and minutes of simulation would hide
@@ -23,7 +28,6 @@ import dagster as dg
 from affordgen_ops.canonical_store import read_canonical
 from affordgen_ops.conventions import TaskSpec
 from affordgen_ops.errors import AffordGenError
-from affordgen_ops.storage import atomic_directory
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
@@ -35,6 +39,21 @@ from assets.task_assets import CORRESPONDENCE_STAGE, SOURCE_STAGE
 TRAJECTORIES_STAGE = "trajectories"
 PARQUET_NAME = "trajectories.parquet"
 PICTURE_NAME = "outcomes.png"
+RETRIES_DIR = "retries"  #: further poses of a mesh without a success (``trajectories.retry``)
+
+
+def _leave_no_mesh_behind(task: TaskSpec, demos: list[Path], mesh_path: Path, keypoints, config, summary,
+                          partition: str, out_dir: Path):
+    """A mesh whose simulated poses all failed: ``config.retry_poses`` further poses (``RetryResult``), or
+    None when there is nothing to retry (a success, no simulation, no retries asked for)."""
+    if not config.simulate or summary.successes or config.retry_poses < 1:
+        return None
+    from affordgen_ops.trajectories.retry import retry_other_poses
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return retry_other_poses(task.name, demos, mesh_path, keypoints, config.seed, config.retry_poses,
+                             mesh_name=partition, out_dir=out_dir,
+                             earlier=[e.to_json() for e in summary.episodes])
 
 
 class TrajectoriesConfig(dg.Config):
@@ -47,6 +66,9 @@ class TrajectoriesConfig(dg.Config):
     poses: int = 10
     seed: int = 0
     simulate: bool = True
+    #: a mesh none of whose ``poses`` succeeded gets up to this many further poses, one at a time
+    #: (``trajectories.retry``, "no mesh left behind"; written under ``retries/``, not counted in the yield)
+    retry_poses: int = 3
 
 
 def trajectories_asset_key(task: TaskSpec) -> dg.AssetKey:
@@ -126,15 +148,14 @@ def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
         from affordgen_ops.trajectories.targets import keypoints_from_correspondence
 
         partition = context.partition_key
-        source_dir = storage.stage_dir(SOURCE_STAGE, task.name)
-        out_dir = storage.stage_dir(TRAJECTORIES_STAGE, task.key_prefix, partition)
         try:
             check_generated(task.name)
             if config.poses < 1:
                 raise AffordGenError(f"{task.name}/{partition}: poses must be at least 1, not {config.poses}")
-            target = read_canonical(storage.stage_dir(CANONICAL_STAGE, task.category, partition))
+            source_dir = storage.input_dir(SOURCE_STAGE, task.name)  # local copies (fetched from a shared root)
+            target = read_canonical(storage.input_dir(CANONICAL_STAGE, task.category, partition))
             keypoints = keypoints_from_correspondence(
-                storage.stage_dir(CORRESPONDENCE_STAGE, task.key_prefix, partition) / "correspondence.json",
+                storage.input_dir(CORRESPONDENCE_STAGE, task.key_prefix, partition) / "correspondence.json",
                 task.name)
             demos = [p for p in source_demo_paths(source_dir) if usable_demo(p)]
             if not demos:
@@ -144,12 +165,19 @@ def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
                 state = "success" if outcome.success else (outcome.failure_reason or "planned")
                 context.log.info(f"{task.name}/{partition} pose {i + 1}/{n}: {state} {outcome.failure_detail}")
 
-            with atomic_directory(out_dir) as tmp:  # the parquet and its picture, or nothing
+            # the parquet and its picture, or nothing (renamed into place, or published to a shared root)
+            with storage.output_dir(TRAJECTORIES_STAGE, task.key_prefix, partition) as tmp:
                 summary = generate_for_mesh(
                     task.name, demos, target.mesh_path, keypoints, config.poses, config.seed, tmp / PARQUET_NAME,
                     mesh_name=partition, config=GenerationConfig(simulate=config.simulate), progress=progress)
                 png = outcomes_png(summary)
                 (tmp / PICTURE_NAME).write_bytes(png)
+                retry = _leave_no_mesh_behind(task, demos, target.mesh_path, keypoints, config, summary,
+                                              partition, tmp / RETRIES_DIR)
+                if retry is not None and retry.successes:  # the rescue reaches the episodes stage
+                    from affordgen_ops.trajectories.retry import fold_retries
+
+                    fold_retries(tmp / PARQUET_NAME, [Path(p) for p in retry.parquets])
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
         failures = dict(summary.failures_by_reason)
@@ -167,9 +195,19 @@ def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
             "timings_s": dg.MetadataValue.json({k: round(v, 3) for k, v in summary.timings_s.items()}),
             "pose_coverage": dg.MetadataValue.json({k: round(v, 3) for k, v in summary.pose_coverage.items()}),
             "source_demos": dg.MetadataValue.json([p.name for p in demos]),
-            "parquet": dg.MetadataValue.path(str(out_dir / PARQUET_NAME)),
+            "parquet": dg.MetadataValue.path(storage.location(TRAJECTORIES_STAGE, task.key_prefix, partition,
+                                                              PARQUET_NAME)),
             "outcomes": png_markdown(png, f"{task.name}/{partition}"),
         }
+        if retry is not None:
+            metadata["retry_attempts"] = retry.attempts
+            metadata["retry_successes"] = retry.successes
+            metadata["retry_parquets"] = dg.MetadataValue.json(
+                [storage.location(TRAJECTORIES_STAGE, task.key_prefix, partition, RETRIES_DIR, Path(p).name)
+                 for p in retry.parquets])
+            if retry.why:
+                metadata["why_no_success"] = retry.why
+                context.log.warning(f"{task.name}/{partition}: {retry.why}")
         return dg.MaterializeResult(metadata=metadata)
 
     return trajectories

@@ -23,7 +23,8 @@ ANCHOR_PLACEMENT: frozenset[str] = frozenset({"knife"})
 #: The version of what each placement computes, for the ``keypoint_correspondences`` asset's code_version: a
 #: change to one placement marks stale only the partitions it places ("anchors" 4: anchors whose views
 #: disagree, and anchors the fit does not explain, are weighed down; the bounding box's ends join the fit).
-PLACEMENT_VERSIONS: dict[str, str] = {"vote": "3", "anchors": "4"}
+#: (Both 5 / "vote" 4: a hole keypoint ends at the loop's point of most clearance, ``refine_holes``.)
+PLACEMENT_VERSIONS: dict[str, str] = {"vote": "4", "anchors": "5"}
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,10 @@ class CorrespondenceConfig:
     #: Each end of each canonical axis (the bounding box's faces) joins the fit of that axis as an anchor this
     #: many times the best anchor's weight; None leaves the ends out.
     anchor_extreme_weight: float | None = 100.0
+    #: A keypoint naming a hole (``holes.HOLE_KEYPOINTS``: ``handle_hole``) ends at the point of most clearance
+    #: enclosed by the loop near the estimate (``holes.refine_hole``), what a prong must pass through; its votes
+    #: are the least sure of any keypoint (issue 17: confidence 0.08 on ``mug_c``).
+    refine_holes: bool = True
     seed: int = 0
 
     def rig(self) -> ViewRig:

@@ -16,6 +16,7 @@ from affordgen_ops.correspondence.anchors import box_ends, fuse_with_anchors, ma
 from affordgen_ops.correspondence.config import CorrespondenceConfig, backend_for, config_for
 from affordgen_ops.correspondence.features import FeatureBackend
 from affordgen_ops.correspondence.flips import candidate_flips, candidate_transform
+from affordgen_ops.correspondence.holes import HOLE_KEYPOINTS, refine_hole
 from affordgen_ops.correspondence.icp import icp_can_place, refine_icp
 from affordgen_ops.correspondence.results import CorrespondenceResult, KeypointVotes, TransferredKeypoint
 from affordgen_ops.correspondence.source import PreparedSource, prepare_source
@@ -111,6 +112,8 @@ def transfer_keypoints(
                                   target.radius / flipped_view.radius, flipped_view.diagonal, config)
         if anchors is not None:
             estimate = fuse_with_anchors(anchors, extremes, votes, estimate, keypoint, flipped_view, target, config)
+        if config.refine_holes and name in HOLE_KEYPOINTS:
+            estimate, _ = refine_hole(target_mesh, estimate, HOLE_KEYPOINTS[name])
         raw = None if raw_from_canonical is None else transform_points(raw_from_canonical, estimate[None])[0]
         keypoints[name] = TransferredKeypoint(name=name, canonical=estimate, voted=voted, raw=raw,
                                               confidence=confidence, votes=votes, zoom_votes=zoom_votes)

@@ -1,7 +1,8 @@
 """Mug hanging: grasp the mug by its handle and thread the handle onto the rack's prong (paper, appendix).
 
 Success (``success.physical_hang_success``, by physics alone): after release the mug hangs supported by the
-rack alone -- touching the rack, not the table nor the robot, its lowest point off the table, at rest. The
+rack alone -- touching the rack, not the table nor the robot, its lowest point off the table and above
+the rack's base plate, at rest. The
 keypoint verdict recorded beside it (``success.hang_success``): the prong crosses the plane of the handle's
 loop inside the loop (the hole, the task's function point), and after release the mug hangs there -- not grasped, not
 touching the table, touching the rack, at rest. The mug starts in a 10 x 15 cm box, yaw in [0, 180]
@@ -30,6 +31,9 @@ from affordgen_ops.sim.success import (
 #: The rack's post position and yaw: its prong points toward -x (the robot), tip at about x = 0.
 RACK_POSITION = (0.09, 0.15)
 RACK_YAW_DEG = 180.0
+#: Height of the top of the rack's base plate above the rack's origin (``goals.MugRack.add_shapes``: a box
+#: 12 mm thick on the floor): a mug that falls onto the plate is not hanging (``PhysicalHangState.floor_z``).
+RACK_BASE_TOP_M = 0.012
 #: Normal of the handle loop's plane in the canonical frame: mug and handbag loops lie in the x-z plane.
 LOOP_AXIS = np.array([0.0, 1.0, 0.0])
 
@@ -92,6 +96,7 @@ class HangEnv(AffordGenEnv):
                 lowest_z=self.lowest_z(),
                 linear_speed=lin,
                 angular_speed=ang,
+                floor_z=float(self.goal_matrix()[2, 3]) + RACK_BASE_TOP_M,
             )
         )
 

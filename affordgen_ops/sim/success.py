@@ -306,15 +306,20 @@ class PhysicalHangState:
     lowest_z: float  #: world height of the object's lowest point (its collision shapes' bounds)
     linear_speed: float
     angular_speed: float
+    #: world height of the highest surface the object could stand on instead of hanging: the table (0) or
+    #: the top of the rack's base plate. A mug lying on a 12 mm base plate touches the rack alone, 12 mm
+    #: above the table, at rest: without this it would pass as hanging.
+    floor_z: float = 0.0
 
 
 def physical_hang_success(state: PhysicalHangState, criteria: PhysicalHangCriteria = PhysicalHangCriteria()) -> Verdict:
-    """Hanging by physics: released, touching the rack and nothing else, off the table, at rest."""
+    """Hanging by physics: released, touching the rack and nothing else, off the table and off the rack's
+    base (``floor_z``), at rest."""
     checks = {
         "released": not state.grasped,
         "on_rack": state.touching_rack,
         "rack_alone": not state.touching_robot and not state.touching_table,
-        "off_table": state.lowest_z >= criteria.min_clearance_m and not state.touching_table,
+        "off_table": state.lowest_z >= state.floor_z + criteria.min_clearance_m and not state.touching_table,
         "at_rest": state.linear_speed <= criteria.max_speed_m_s
         and state.angular_speed <= criteria.max_angular_speed_rad_s,
     }

@@ -17,10 +17,20 @@ Failures are kept apart, never dropped: ``ik`` (a waypoint without an inverse-ki
 ``planning`` (no collision-free transition) or ``task`` (ran, but the task's success check failed).
 The same seed gives the same poses, the same plans and -- the physics being deterministic on the CPU --
 the same recorded states.
+
+Speed (``GenerationConfig.fast`` and ``GenerationSession(fast=...)``, on by default; off runs the earlier
+code path, which ``benchmarks/generation_throughput.py`` measures against). The session's
+environment is built without a renderer (generation reads simulator state only, never pictures), and
+once it is built the process's long-lived objects are moved out of the garbage collector's way
+(``gc.freeze``): ManiSkill's scene rebuild, done before every episode, calls ``gc.collect()``, which
+otherwise walks every object of torch, trimesh and the planner each time (0.2-1.3 s per episode). The
+recorder reads contacts in one pass (``simcheck``), and the planned TCP poses are converted to
+quaternions in one batch. The physics, plans and recorded states are unchanged.
 """
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -70,6 +80,8 @@ class GenerationConfig:
     poses: int = 10
     seed: int = 0
     simulate: bool = True  #: run each trajectory in the simulator (off: plans only, for throughput)
+    #: the speed-ups of the module docstring (off: the earlier code path, to measure them against)
+    fast: bool = True
     plan: PlanConfig = field(default_factory=PlanConfig)
     #: the experts' planner settings, with the grasped object kept off the arm's own links
     planning: PlanningConfig = field(default_factory=lambda: PlanningConfig(check_arm_links=True))
@@ -184,7 +196,8 @@ def target_asset(task: TaskSpec, mesh_path: Path, keypoints: Mapping[str, Sequen
 class GenerationSession:
     """One task's simulator environment, arm planner and source trajectories, reused across meshes."""
 
-    def __init__(self, task: str, demo_paths: Sequence[Path], planning: PlanningConfig | None = None) -> None:
+    def __init__(self, task: str, demo_paths: Sequence[Path], planning: PlanningConfig | None = None,
+                 fast: bool = True) -> None:
         if task not in TASKS:
             raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
         check_generated(task)
@@ -202,6 +215,8 @@ class GenerationSession:
         self.num_objects = 1
         self.asset = None
         self.setup_s = 0.0
+        #: no renderer, and the long-lived objects frozen out of the garbage collector (module docstring)
+        self.fast = fast
 
     def use(self, asset) -> None:
         """Put ``asset`` into the scene (building the environment on first use)."""
@@ -210,7 +225,7 @@ class GenerationSession:
 
         start = time.perf_counter()
         if self.env is None:
-            self.env = make_env(self.spec.name, asset)
+            self.env = make_env(self.spec.name, asset, **({"render_backend": "none"} if self.fast else {}))
             self.env.reset(seed=0)
             self.arm = GenerationArmPlanner(self.env, self.planning)
             self.fk = fast_fk(self.arm)
@@ -222,6 +237,11 @@ class GenerationSession:
                 self.object_sources = [load_sources(p, self.spec, self.fk, self.num_objects)
                                        for p in self.demo_paths]
                 self.sources = [parts[0] for parts in self.object_sources]
+            if self.fast:
+                # what exists now lives as long as the session; ManiSkill's gc.collect() per scene rebuild
+                # then walks only what episodes create (a frozen object is never collected: none are garbage)
+                gc.collect()
+                gc.freeze()
         elif asset.identity != self.asset.identity:
             self.env.reset(seed=0, options={"object_asset": asset})
         self.asset = asset
@@ -242,6 +262,8 @@ class GenerationSession:
         if self.env is not None:
             self.env.close()
             self.env = None
+            if self.fast:
+                gc.unfreeze()  # what the session froze may be garbage now
 
     def __enter__(self) -> GenerationSession:
         return self
@@ -295,7 +317,8 @@ def generate_for_mesh(
     also make the check lenient -- else from ``target_keypoints``, all the pipeline knows.
     """
     base = config or GenerationConfig()
-    config = GenerationConfig(poses=poses, seed=seed, simulate=base.simulate, plan=base.plan, planning=base.planning)
+    config = GenerationConfig(poses=poses, seed=seed, simulate=base.simulate, fast=base.fast, plan=base.plan,
+                              planning=base.planning)
     if poses < 1:
         raise AffordGenError(f"poses must be at least 1, not {poses}")
     if is_evaluation_seed(seed) or seed < 0:
@@ -308,7 +331,7 @@ def generate_for_mesh(
     own_session = not isinstance(source, GenerationSession)
     if own_session:
         paths = demos_of(Path(source)) if isinstance(source, (str, Path)) else [Path(p) for p in source]
-        session = GenerationSession(task, paths, config.planning)
+        session = GenerationSession(task, paths, config.planning, fast=config.fast)
     else:
         session = source
         if session.spec.name != task:
@@ -338,7 +361,7 @@ def generate_for_mesh(
 
 def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[str, np.ndarray], mesh: str,
               config: GenerationConfig, progress) -> tuple[GenerationSummary, list]:
-    from affordgen_ops.trajectories.simcheck import run_episode
+    from affordgen_ops.trajectories.regrasp import run_with_regrasp
     from affordgen_ops.trajectories.store import EpisodeRows
 
     u = session.env.unwrapped
@@ -357,12 +380,13 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[s
         episode = Episode(src, run.affording_point, run.function_point, pose.matrix(0.0), goal, adjust, slide)
         segments, actions, observed = _execute(
             config, planner, outcome, run.totals, pose.matrix(0.0), lead,
-            simulate=partial(run_episode, session.env, planner, episode, pose, ep_seed, lead),
+            simulate=partial(run_with_regrasp, session.env, planner, episode, pose, ep_seed, lead,
+                             fast=config.fast),
             plan=partial(planner.plan, episode, ep_seed))
         row = None
         if segments:
             executed, qpos, planned_ee = _planned_states(session, segments, pose.matrix(0.0), planner.dt, outcome,
-                                                         run.totals)
+                                                         run.totals, config.fast)
             row = EpisodeRows(i, ep_seed, (pose.x, pose.y, pose.yaw_deg), src.path.name,
                               executed.segment_names(), qpos, executed.gripper(), planned_ee, actions, observed,
                               outcome.success, outcome.failure_reason, outcome.failure_detail,
@@ -405,12 +429,13 @@ def _generate_objects(session: GenerationSession, spec: TaskSpec, asset, planned
         outcome.grasp_turn_deg = _turn_deg(episodes[0].grasp_adjust)
         segments, actions, observed = _execute(
             config, planner, outcome, run.totals, poses[0].matrix(0.0), lead,
-            simulate=partial(run_objects_episode, session.env, planner, episodes, poses, ep_seed, lead),
+            simulate=partial(run_objects_episode, session.env, planner, episodes, poses, ep_seed, lead,
+                             fast=config.fast),
             plan=partial(planner.plan_objects, episodes, ep_seed))
         row = None
         if segments:
             executed, qpos, planned_ee = _planned_states(session, segments, poses[0].matrix(0.0), planner.dt,
-                                                         outcome, run.totals)
+                                                         outcome, run.totals, config.fast)
             index = np.concatenate([np.full(len(s.qpos), i, np.int8)
                                     for s, i in zip(segments, _segment_objects(segments), strict=True)])
             row = EpisodeRows(e, ep_seed, (poses[0].x, poses[0].y, poses[0].yaw_deg), parts[0].path.name,
@@ -518,15 +543,28 @@ def _execute(config: GenerationConfig, planner: EpisodePlanner, outcome: Episode
 
 
 def _planned_states(session: GenerationSession, segments: list, start_pose: np.ndarray, dt: float,
-                    outcome: EpisodeOutcome, totals: dict[str, float]) -> tuple[EpisodePlan, np.ndarray, np.ndarray]:
-    """The executed segments as one plan, its joint path and the TCP poses of it (forward kinematics)."""
+                    outcome: EpisodeOutcome, totals: dict[str, float],
+                    fast: bool = True) -> tuple[EpisodePlan, np.ndarray, np.ndarray]:
+    """The executed segments as one plan, its joint path and the TCP poses of it (forward kinematics;
+    ``fast``: the rotations turned into quaternions in one batch, the same values as one by one)."""
     executed = EpisodePlan(segments, start_pose, dt)
     t0 = time.perf_counter()
     qpos = executed.qpos()
-    planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
+    if fast:
+        planned_ee = _poses7(np.stack([session.fk(q) for q in qpos]))
+    else:
+        planned_ee = np.stack([np.concatenate(matrix_to_pq(session.fk(q))) for q in qpos])
     totals["fk_s"] += time.perf_counter() - t0
     outcome.steps = len(qpos)
     return executed, qpos, planned_ee
+
+
+def _poses7(matrices: np.ndarray) -> np.ndarray:
+    """(N, 7) position + (w, x, y, z) quaternion of (N, 4, 4) poses: ``matrix_to_pq`` for many at once."""
+    from scipy.spatial.transform import Rotation
+
+    quats = Rotation.from_matrix(matrices[:, :3, :3]).as_quat(scalar_first=True)
+    return np.hstack([matrices[:, :3, 3], quats])
 
 
 def _summary(spec: TaskSpec, mesh: str, config: GenerationConfig, outcomes: list[EpisodeOutcome],

@@ -99,7 +99,9 @@ class PlanConfig:
     via_clearance_m: float = 0.08  #: the up-across-down transition rises this far above both ends
     carry_speed: float = 0.6  #: fraction of the planner's joint speed while holding the object
     max_joint_step_rad: float = 0.3  #: an IK solution further than this from the previous one is a jump
-    max_slowdown: float = 4.0  #: a segment that needs slowing more than this is an IK failure
+    #: a segment that needs slowing more than this is an IK failure. 6, not 4: a grasp replayed past a wrist
+    #: singularity needed 4.1x (``mug_generated_1000``, issue 17) and is harmless slowed down
+    max_slowdown: float = 6.0
     limit_fraction: float = 0.5  #: replayed segments stay under this fraction of the Panda's joint limits
     slerp_waypoints_per_m: float = 60.0  #: density of the last-resort interpolation
     ik_branches: int = 6  #: seeded random IK restarts tried when the nearest solution cannot follow a segment
@@ -110,6 +112,9 @@ class PlanConfig:
     slide_grasp: bool = True
     grasp_slide_step_m: float = 0.005
     max_grasp_slide_m: float = 0.015
+    #: where the replayed grasp's run fails, run the same pose again with the grasp slid along the handle
+    #: (``regrasp.run_with_regrasp``, ``regrasp.REGRASP_SLIDES_M``); False: one run per pose
+    regrasp: bool = True
     arrival_tolerance_rad: float = 0.05  #: a Cartesian transition must end this close to the chosen configuration
     object_point_spacing_m: float = 0.008
 
