@@ -1,0 +1,125 @@
+"""How a backfill of trajectories partitions speeds up from 1 to 2 Dask workers, and partitions per hour.
+
+A backfill is one run per partition (``dagster job backfill``); each run sends its step to the Dask
+cluster of ``scripts/dask_local.sh`` (PostgreSQL instance, ``dask scheduler``, N ``dask worker``
+processes of one thread each), so the workers, not the runs, set how many partitions compute at once.
+For each worker count: bring the deployment up, register the library's partitions, start its daemon (the
+instance queues runs), backfill the category's trajectories job over ``--partitions``, wait until every
+run has finished, bring it down.
+
+The partitions' inputs (canonical meshes, correspondences, the task's source) must already be in
+``--storage`` (e.g. after ``make demo``, which materialises them for the bundled knives). Wall time counts
+from the backfill command to the last run's end: run launches and code-location imports included, as a
+user sees them.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/backfill_speedup.py --storage storage \\
+        --category knife --partitions knife_000 knife_001 knife_002 knife_004 --workers 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEPLOY = REPO / "scripts" / "dask_local.sh"
+BIN = REPO / ".venv" / "bin"
+
+
+def deployment_env(storage: Path) -> dict[str, str]:
+    """The variables ``dask_local.sh env`` prints, with the benchmark's storage root."""
+    out = subprocess.run([str(DEPLOY), "env"], check=True, capture_output=True, text=True, cwd=REPO,
+                         env=dict(os.environ, AFFORDGEN_STORAGE_ROOT=str(storage.resolve()))).stdout
+    env = dict(os.environ, AFFORDGEN_STORAGE_ROOT=str(storage.resolve()))
+    for line in out.splitlines():
+        if line.startswith("export "):
+            key, value = line[len("export "):].split("=", 1)
+            env[key] = value.strip('"')
+    env["AFFORDGEN_STORAGE_ROOT"] = str(storage.resolve())
+    env["AFFORDGEN_DEPLOYMENT"] = "local"
+    return env
+
+
+def stop_group(process: subprocess.Popen, grace: float = 15.0) -> None:
+    """End the backfill CLI and the code server it leaves running (its process group)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)
+        except ProcessLookupError:
+            return
+        process.poll()
+        time.sleep(0.2)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+
+
+def backfill_once(workers: int, category: str, partitions: list[str], storage: Path, timeout_s: float) -> dict:
+    import dagster as dg
+
+    env = deployment_env(storage)
+    subprocess.run([str(DEPLOY), "up", str(workers)], check=True, cwd=REPO, env=env)  # workers read the root
+    os.environ.update({k: env[k] for k in ("DAGSTER_HOME", "DAGSTER_PG_URL")})  # the instance reads them
+    try:
+        with dg.DagsterInstance.from_config(env["DAGSTER_HOME"]) as instance:
+            instance.add_dynamic_partitions(f"meshes_{category}", partitions)
+            before = {b.backfill_id for b in instance.get_backfills()}
+            # the deployment's instance queues runs (QueuedRunCoordinator): its daemon starts them
+            daemon = subprocess.Popen([str(BIN / "dagster-daemon"), "run", "-m", "pipelines.definitions"], env=env,
+                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+            started = time.monotonic()
+            cli = subprocess.Popen(
+                [str(BIN / "dagster"), "job", "backfill", "-m", "pipelines.definitions", "-j",
+                 f"{category}_trajectories_job", "--partitions", ",".join(partitions), "--noprompt"],
+                env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+            try:
+                cli.wait(timeout=timeout_s)
+                (backfill,) = [b for b in instance.get_backfills() if b.backfill_id not in before]
+                while True:
+                    runs = instance.get_runs(dg.RunsFilter(tags={"dagster/backfill": backfill.backfill_id}))
+                    if len(runs) == len(partitions) and all(r.is_finished for r in runs):
+                        wall = time.monotonic() - started
+                        break
+                    if time.monotonic() - started > timeout_s:
+                        raise TimeoutError(f"{workers} worker(s): the backfill did not finish in {timeout_s:.0f} s")
+                    time.sleep(1.0)
+            finally:
+                stop_group(cli)
+                stop_group(daemon)
+            ok = sum(r.status == dg.DagsterRunStatus.SUCCESS for r in runs)
+    finally:
+        subprocess.run([str(DEPLOY), "down"], check=False, cwd=REPO)
+    print(f"  {workers} worker(s): {ok}/{len(partitions)} runs succeeded in {wall:.1f} s", file=sys.stderr)
+    return {"workers": workers, "wall_s": wall, "succeeded": ok, "partitions": len(partitions)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--storage", type=Path, required=True, help="a storage root holding the inputs")
+    parser.add_argument("--category", default="knife")
+    parser.add_argument("--partitions", nargs="+", required=True)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per backfill")
+    args = parser.parse_args(argv)
+    rows = [backfill_once(w, args.category, args.partitions, args.storage, args.timeout) for w in args.workers]
+    base = rows[0]["wall_s"]
+    first = rows[0]["workers"]
+    print(f"| Dask workers | partitions | succeeded | wall (s) | partitions per hour | speedup vs {first} |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: |")
+    for r in rows:
+        print(f"| {r['workers']} | {r['partitions']} | {r['succeeded']} | {r['wall_s']:.1f} | "
+              f"{3600 * r['partitions'] / r['wall_s']:.0f} | {base / r['wall_s']:.2f}x |")
+    return 0 if all(r["succeeded"] == r["partitions"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
