@@ -127,7 +127,8 @@ def _remote(url: str):
     return path.fs, path.path
 
 
-def _sha256_file(path: Path) -> str:
+def sha256_file(path: Path | str) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks (the one file hash every stage uses)."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
@@ -142,7 +143,7 @@ def manifest_of(folder: Path) -> dict[str, Any]:
         rel = path.relative_to(folder).as_posix()
         if rel == COMPLETE_MARKER:
             continue
-        files[rel] = {"size": path.stat().st_size, "sha256": _sha256_file(path)}
+        files[rel] = {"size": path.stat().st_size, "sha256": sha256_file(path)}
     return {"format": _MANIFEST_FORMAT, "publish_id": uuid.uuid4().hex, "files": files}
 
 
@@ -254,7 +255,7 @@ def fetch_directory(url: str, cache: Path) -> Path | None:
             except FileNotFoundError:
                 raise AffordGenError(f"{url}/{rel}: listed in the completion marker but gone (published "
                                      f"again while being read?); run again") from None
-            if local_file.stat().st_size != info["size"] or _sha256_file(local_file) != info["sha256"]:
+            if local_file.stat().st_size != info["size"] or sha256_file(local_file) != info["sha256"]:
                 raise AffordGenError(f"{url}/{rel}: does not match its completion marker (published again "
                                      f"while being read?); run again")
         again = read_marker(url)

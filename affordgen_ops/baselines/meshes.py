@@ -19,7 +19,6 @@ The same inputs give the same bytes; a folder whose record already matches is ke
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ import trimesh
 from affordgen_ops.canonical_store import MESH_FILE, RECORD_FILE, STORE_VERSION, read_canonical
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.sidecar import sidecar_path, transform_points
-from affordgen_ops.storage import atomic_directory
+from affordgen_ops.storage import atomic_directory, sha256_file
 from affordgen_ops.task_source import TaskSource
 
 #: Bumped when what is written here changes meaning (a kept folder of another version is rewritten).
@@ -101,7 +100,7 @@ def write_baseline_mesh(source: TaskSource, transform: np.ndarray, out_dir: Path
         "family": "baseline_copy", "version": BASELINE_MESH_VERSION, "name": name,
         "source_key": source.canonical.key, "source_category": source.task.source_category,
         "source_content_hash": source.canonical.summary.get("content_hash", ""),
-        "source_mesh_sha256": _sha256(source.canonical.mesh_path),
+        "source_mesh_sha256": sha256_file(source.canonical.mesh_path),
         "transform": np.round(transform, 12).tolist(), **provenance,
     }
     kept = _kept(out_dir, generator)
@@ -116,7 +115,7 @@ def write_baseline_mesh(source: TaskSource, transform: np.ndarray, out_dir: Path
     with atomic_directory(out_dir) as tmp:
         mesh_path = tmp / MESH_FILE
         mesh.export(mesh_path)
-        digest = _sha256(mesh_path)
+        digest = sha256_file(mesh_path)
         cache_path(mesh_path).write_bytes(_hulls_ply(hulls, DEFAULT_DECOMPOSITION.header(digest)))
         sidecar = {"category": source.task.category,
                    "keypoints": {k: [float(c) for c in v] for k, v in keypoints.items()},
@@ -153,11 +152,7 @@ def _kept(out_dir: Path, generator: dict[str, Any]) -> BaselineMesh | None:
         return None
     mesh_path = out_dir / MESH_FILE
     if (record.get("baseline") != json.loads(json.dumps(generator)) or not mesh_path.is_file()
-            or not cache_path(mesh_path).is_file() or _sha256(mesh_path) != record.get("content_hash")):
+            or not cache_path(mesh_path).is_file() or sha256_file(mesh_path) != record.get("content_hash")):
         return None
     return read_baseline_mesh(out_dir)
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 

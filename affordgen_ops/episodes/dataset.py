@@ -32,10 +32,9 @@ from affordgen_ops.baselines.selection import BASELINE_SELECTORS
 from affordgen_ops.conventions import DatasetRecipe, mesh_split
 from affordgen_ops.demos import read_demo
 from affordgen_ops.episodes.folder import read_record
-from affordgen_ops.episodes.record import file_sha256
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.sim.camera import NUM_POINTS
-from affordgen_ops.storage import atomic_directory
+from affordgen_ops.storage import atomic_directory, sha256_file
 
 STORE_SCHEMA = "affordgen.dp3/1"
 CHUNK_FRAMES = 100
@@ -160,7 +159,7 @@ def export_dataset(refs: list[EpisodeRef], store: Path | str, task: str, attribu
             path = ref.path
             if not path.is_file():
                 raise AffordGenError(f"{path.name}: listed in {ref.folder / 'episodes.json'} but missing")
-            if ref.record.get("sha256") and file_sha256(path) != ref.record["sha256"]:
+            if ref.record.get("sha256") and sha256_file(path) != ref.record["sha256"]:
                 raise AffordGenError(f"{path.name}: changed since it was rendered (its sha256 differs from the record)")
             demo = read_demo(path)
             if demo.points.shape[1:] != (NUM_POINTS, 3) or len(demo.points) != demo.num_steps:

@@ -10,7 +10,6 @@ of the recorded positions (``extra.qvel`` says so).
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -24,14 +23,6 @@ from affordgen_ops.sim.camera import FRONT_CAMERA, SEGMENT_COLORS
 #: Bumped when the episodes an unchanged input gives would change (the asset's code version).
 EPISODES_VERSION = "2"
 RECORD_SCHEMA = "affordgen.episodes/1"
-
-
-def file_sha256(path: Path | str) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _grasp_steps(command: np.ndarray, count: int, spans: list[tuple[int, int]]) -> list[int]:

@@ -25,11 +25,11 @@ from affordgen_ops.episodes.assemble import assemble_frame
 from affordgen_ops.episodes.cousin import CousinRenderer
 from affordgen_ops.episodes.folder import PICTURE_NAME, RECORD_NAME, check_output_dir, read_record
 from affordgen_ops.episodes.goal_replay import GoalPoints, source_frame_indices
-from affordgen_ops.episodes.record import EPISODES_VERSION, RECORD_SCHEMA, episode_demo, file_sha256, write_episode
+from affordgen_ops.episodes.record import EPISODES_VERSION, RECORD_SCHEMA, episode_demo, write_episode
 from affordgen_ops.episodes.trajectory import TrajectoryEpisode, iter_episodes
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.sim.camera import NUM_POINTS
-from affordgen_ops.storage import atomic_directory
+from affordgen_ops.storage import atomic_directory, sha256_file
 from affordgen_ops.trajectories.store import read_metadata
 
 __all__ = ["PICTURE_NAME", "RECORD_NAME", "RenderConfig", "RenderSummary", "read_record", "render_episodes"]
@@ -115,7 +115,7 @@ def _load_source(path: Path, config: RenderConfig, rendered_dir: Path) -> _Sourc
         raise AffordGenError(f"{path.name}: the source demonstration has no skill segment annotation")
     segments = sorted(demo.annotations.segments, key=lambda s: s.object_index)
     goal = GoalPoints(demo.points, demo.point_segment, demo.goal_pose, name=path.name)
-    return _Source(path, file_sha256(path), demo, goal, [(s.skill_start, s.skill_end) for s in segments], clouds)
+    return _Source(path, sha256_file(path), demo, goal, [(s.skill_start, s.skill_end) for s in segments], clouds)
 
 
 def _drawable(source: _Source, goal_draw: str) -> np.ndarray:
@@ -186,7 +186,7 @@ def render_episodes(
     mesh_key = str(meta.get("mesh", mesh_path.stem))
     mesh_record = {"path": str(mesh_path), "name": mesh_key, "identity": meta.get("mesh_identity", ""),
                    "category": TASKS[task].category, "keypoints": keypoints}
-    content_hash = mesh_content_hash or file_sha256(mesh_path)
+    content_hash = mesh_content_hash or sha256_file(mesh_path)
     check_output_dir(out_dir)
     start = time.perf_counter()
     summary = RenderSummary(task, mesh_key, out_dir)
@@ -206,7 +206,7 @@ def render_episodes(
             demo = episode_demo(episode, points, labels, source.demo.control_freq, source.demo.joint_names,
                                 mesh_record, keypoints, {"provenance": record})
             write_episode(tmp / file_name, demo)
-            record["sha256"] = file_sha256(tmp / file_name)
+            record["sha256"] = sha256_file(tmp / file_name)
             summary.timings_s["write_s"] += time.perf_counter() - t0
             summary.episodes.append(record)
             summary.frames += episode.num_steps
@@ -218,7 +218,7 @@ def render_episodes(
         record = {
             "schema": RECORD_SCHEMA, "version": EPISODES_VERSION, "task": task, "mesh": mesh_key,
             "mesh_file": str(mesh_path), "mesh_content_hash": content_hash, "trajectories": str(parquet),
-            "trajectories_sha256": file_sha256(parquet), "config": asdict(config), "frames": summary.frames,
+            "trajectories_sha256": sha256_file(parquet), "config": asdict(config), "frames": summary.frames,
             "num_points": config.num_points, "seconds": round(summary.seconds, 3),
             "frames_per_s": round(summary.frames_per_s, 1),
             "timings_s": {k: round(v, 3) for k, v in summary.timings_s.items()}, "episodes": summary.episodes,

@@ -49,7 +49,7 @@ import numpy as np
 import trimesh
 
 from affordgen_ops.errors import MeshInputError
-from affordgen_ops.storage import write_bytes_atomic
+from affordgen_ops.storage import sha256_file, write_bytes_atomic
 
 CACHE_SUFFIX = ".coacd.ply"
 _HULL_ID = "hull"  # PLY face property naming the hull a triangle belongs to
@@ -141,10 +141,6 @@ def content_cache_path(header: str, directory: Path | None = None) -> Path:
     """Where the collision cache keeps the decomposition with ``header`` (mesh hash + settings)."""
     key = hashlib.sha256(header.encode()).hexdigest()[:32]
     return Path(directory if directory is not None else collision_cache_dir()) / key[:2] / f"{key}{CACHE_SUFFIX}"
-
-
-def _file_hash(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _has_header(path: Path, header: str) -> bool:
@@ -266,7 +262,7 @@ def convex_parts(
     mesh_path = Path(mesh_path)
     if not mesh_path.exists():
         raise MeshInputError(mesh_path, "mesh file does not exist")
-    mesh_hash = _file_hash(mesh_path)
+    mesh_hash = sha256_file(mesh_path)
     out = cache_path(mesh_path)
     header = config.header(mesh_hash)
     if any(_has_header(out, c.header(mesh_hash)) for c in config.accepted()):
@@ -288,7 +284,7 @@ def convex_parts(
 def decomposition_ply(mesh_path: Path, config: DecompositionConfig = DEFAULT_DECOMPOSITION) -> bytes:
     """CoACD on ``mesh_path`` now (no cache): the PLY bytes ``convex_parts`` caches, header included."""
     mesh_path = Path(mesh_path)
-    return _decomposition_bytes(mesh_path, config, config.header(_file_hash(mesh_path)))
+    return _decomposition_bytes(mesh_path, config, config.header(sha256_file(mesh_path)))
 
 
 def _decomposition_bytes(mesh_path: Path, config: DecompositionConfig, header: str) -> bytes:
