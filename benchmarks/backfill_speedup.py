@@ -19,47 +19,30 @@ user sees them.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pipelines.processes import stop_process_group  # noqa: E402
+
 DEPLOY = REPO / "scripts" / "dask_local.sh"
 BIN = REPO / ".venv" / "bin"
 
 
 def deployment_env(storage: Path) -> dict[str, str]:
-    """The variables ``dask_local.sh env`` prints, with the benchmark's storage root."""
-    out = subprocess.run([str(DEPLOY), "env"], check=True, capture_output=True, text=True, cwd=REPO,
-                         env=dict(os.environ, AFFORDGEN_STORAGE_ROOT=str(storage.resolve()))).stdout
-    env = dict(os.environ, AFFORDGEN_STORAGE_ROOT=str(storage.resolve()))
+    """The environment of the deployment's processes (``dask_local.sh env``) with the benchmark's root."""
+    env = dict(os.environ, AFFORDGEN_STORAGE_ROOT=str(storage.resolve()), AFFORDGEN_DEPLOYMENT="local")
+    out = subprocess.run([str(DEPLOY), "env"], check=True, capture_output=True, text=True, cwd=REPO, env=env).stdout
     for line in out.splitlines():
         if line.startswith("export "):
             key, value = line[len("export "):].split("=", 1)
             env[key] = value.strip('"')
-    env["AFFORDGEN_STORAGE_ROOT"] = str(storage.resolve())
-    env["AFFORDGEN_DEPLOYMENT"] = "local"
     return env
-
-
-def stop_group(process: subprocess.Popen, grace: float = 15.0) -> None:
-    """End the backfill CLI and the code server it leaves running (its process group)."""
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(process.pid, signal.SIGTERM)
-    deadline = time.monotonic() + grace
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(process.pid, 0)
-        except ProcessLookupError:
-            return
-        process.poll()
-        time.sleep(0.2)
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(process.pid, signal.SIGKILL)
 
 
 def backfill_once(workers: int, category: str, partitions: list[str], storage: Path, timeout_s: float) -> dict:
@@ -93,8 +76,8 @@ def backfill_once(workers: int, category: str, partitions: list[str], storage: P
                         raise TimeoutError(f"{workers} worker(s): the backfill did not finish in {timeout_s:.0f} s")
                     time.sleep(1.0)
             finally:
-                stop_group(cli)
-                stop_group(daemon)
+                stop_process_group(cli)
+                stop_process_group(daemon)
             ok = sum(r.status == dg.DagsterRunStatus.SUCCESS for r in runs)
     finally:
         subprocess.run([str(DEPLOY), "down"], check=False, cwd=REPO)

@@ -12,11 +12,9 @@ each in its own process group so that teardown stops exactly the processes it st
 
 from __future__ import annotations
 
-import contextlib
 import os
 import pwd
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -28,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+from pipelines.processes import stop_process_group
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -188,26 +188,6 @@ class DaskCluster:
     def stop(self) -> None:
         for process in reversed(self.processes):  # workers first, then the scheduler
             stop_process_group(process)
-
-
-def stop_process_group(process: subprocess.Popen, grace: float = 15) -> None:
-    """End a process started with ``start_new_session=True`` and whatever it left in its group (SIGTERM,
-    then SIGKILL after ``grace`` seconds): only the processes this test started."""
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(process.pid, signal.SIGTERM)
-    deadline = time.monotonic() + grace
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(process.pid, 0)
-        except ProcessLookupError:
-            break
-        process.poll()  # reap the leader, if it is ours and has ended
-        time.sleep(0.2)
-    else:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(process.pid, signal.SIGKILL)
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        process.wait(timeout=10)
 
 
 def start_dask_cluster(workers: int, env: Mapping[str, str], logs: Path) -> DaskCluster:
