@@ -79,6 +79,8 @@ def first_chunk(policy, cloud: np.ndarray, state: np.ndarray) -> np.ndarray:
 
 def diagnose(task: str, checkpoint: Path, files: list[Path], times: list[int],
              closed_loop: int) -> list[EpisodeDiagnosis]:
+    from affordgen_ops.canonical_store import MESH_FILE
+    from affordgen_ops.conventions import stage_dir
     from affordgen_ops.demos import read_demo
     from affordgen_ops.evaluation.observation import joint_state, point_cloud
     from affordgen_ops.evaluation.replay_policy import ReplayPolicy
@@ -95,7 +97,8 @@ def diagnose(task: str, checkpoint: Path, files: list[Path], times: list[int],
         start = demo.object_matrix(0, 0)
         mesh_file = Path(demo.mesh["path"])
         if not mesh_file.is_file():
-            mesh_file = path.parent.parent.parent.parent / "canonical_meshes" / category / path.parent.name / "mesh.obj"
+            # moved with its storage root: <root>/episodes/<task>/<mesh>/episode_*.mcap -> its canonical mesh
+            mesh_file = stage_dir(path.parents[3], "canonical_meshes", category, path.parent.name) / MESH_FILE
         asset = ObjectAsset(category, mesh_file, {}, name=path.parent.name)
         if env is None:
             env = make_env(task, asset)
