@@ -11,17 +11,21 @@ Statically partitioned by method (``demogen``, ``cpgen``; ``affordgen_ops.baseli
 Both run the trajectories asset's own generation (``generate_for_mesh``) and the episodes asset's own
 renderer (``render_episodes``); the copies are meshes of their own under
 ``<storage>/baseline_meshes/<task>/<method>/seed_<seed>/<name>/``. ``<task>/dataset`` reads the episodes of
-its baseline recipes (``demogen_1xN``, ``cpgen_Nx1``) from here (``baseline_dataset_dep``).
-The whole work is ``affordgen_ops.baselines``; see docs/baselines.md.
+its baseline recipes (``demogen_1xN``, ``cpgen_Nx1``) from here (``baseline_dataset_dep``). On a shared
+(URL) root the inputs are fetched, the copies' meshes published under their seed folder before the parquets
+that name them, and the episodes rendered from the fetched meshes. The whole work is
+``affordgen_ops.baselines``; see docs/baselines.md.
 """
 
+
+import contextlib
+from pathlib import Path
 
 import dagster as dg
 
 from affordgen_ops.baselines import BASELINE_METHODS
 from affordgen_ops.conventions import DATASET_RECIPES, TaskSpec, baseline_seed
 from affordgen_ops.errors import AffordGenError
-from affordgen_ops.storage import atomic_directory
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import STAGE as CANONICAL_STAGE
 from assets.canonical_meshes import canonical_asset_key, png_markdown
@@ -90,24 +94,33 @@ def build_baseline_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
     ) -> dg.MaterializeResult:
         from affordgen_ops.baselines.generate import generate_baseline
         from affordgen_ops.baselines.pictures import stretch_png
-        from affordgen_ops.baselines.plans import category_boxes
+        from affordgen_ops.baselines.plans import canonical_boxes
         from affordgen_ops.task_source import source_demo_paths
         from affordgen_ops.trajectories.source import usable_demo
 
         method = context.partition_key
-        source_dir = storage.stage_dir(SOURCE_STAGE, task.name)
-        out_dir = storage.stage_dir(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method)
-        meshes_dir = storage.stage_dir(BASELINE_MESHES_STAGE, task.key_prefix, method) / f"seed_{config.seed}"
+        meshes_location = storage.location(BASELINE_MESHES_STAGE, task.key_prefix, method, f"seed_{config.seed}")
         try:
+            source_dir = storage.input_dir(SOURCE_STAGE, task.name)  # local copies (fetched from a shared root)
             if not any(usable_demo(p) for p in source_demo_paths(source_dir)):
                 raise AffordGenError(no_demo_message(task, source_dir))
-            boxes = category_boxes(storage.stage_dir(CANONICAL_STAGE, task.category)) if method == "cpgen" else None
-            with atomic_directory(out_dir) as tmp:  # every mesh's parquet and the record, or nothing
-                summary = generate_baseline(method, source_dir, meshes_dir, tmp, config.demos, config.seed, boxes,
-                                            simulate=config.simulate, progress=context.log.info)
-                if summary.meshes and len(summary.failed_meshes) == len(summary.meshes):
-                    raise AffordGenError(f"{task.name}/{method}: every mesh failed; the first: "
-                                         f"{summary.meshes[0]['error']}")
+            boxes = canonical_boxes(storage.input_dirs(CANONICAL_STAGE, task.category)) \
+                if method == "cpgen" else None
+            with contextlib.ExitStack() as stack:
+                # the copies' meshes: kept in place on a local root; on a shared root made in a local folder
+                # and published (before the parquets that name them) once every mesh is simulated
+                meshes_dir = Path(meshes_location)
+                if storage.shared:
+                    meshes_dir = stack.enter_context(storage.scratch()) / "meshes"
+                with storage.output_dir(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method) as tmp:
+                    # every mesh's parquet and the record, or nothing
+                    summary = generate_baseline(method, source_dir, meshes_dir, tmp, config.demos, config.seed,
+                                                boxes, simulate=config.simulate, progress=context.log.info)
+                    if summary.meshes and len(summary.failed_meshes) == len(summary.meshes):
+                        raise AffordGenError(f"{task.name}/{method}: every mesh failed; the first: "
+                                             f"{summary.meshes[0]['error']}")
+                    if storage.shared:
+                        storage.publish(meshes_dir, meshes_location)
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
         record = summary.to_json()
@@ -128,8 +141,8 @@ def build_baseline_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
             "seed": config.seed,
             "run_seed": baseline_seed(method, config.seed),
             "seconds": round(summary.seconds, 2),
-            "path": dg.MetadataValue.path(str(out_dir)),
-            "meshes_path": dg.MetadataValue.path(str(meshes_dir)),
+            "path": dg.MetadataValue.path(storage.location(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method)),
+            "meshes_path": dg.MetadataValue.path(meshes_location),
             "picture": png_markdown(png, f"{task.name}/{method}"),
         }
         if summary.plan.stretch is not None:
@@ -161,22 +174,33 @@ def build_baseline_episodes(task: TaskSpec) -> dg.AssetsDefinition:
         context: dg.AssetExecutionContext, config: BaselineEpisodesConfig, storage: StorageRoot
     ) -> dg.MaterializeResult:
         from affordgen_ops.baselines.episodes import render_baseline_episodes
+        from affordgen_ops.baselines.generate import read_baseline_record
         from affordgen_ops.episodes.render import RenderConfig
         from affordgen_ops.task_source import DEMOS_DIR
 
         method = context.partition_key
-        trajectories_dir = storage.stage_dir(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method)
-        out_dir = storage.stage_dir(BASELINE_EPISODES_STAGE, task.key_prefix, method)
         try:
-            with atomic_directory(out_dir) as tmp:
+            # local copies of the inputs (fetched from a shared root, the run's meshes with them)
+            trajectories_dir = storage.input_dir(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method)
+            meshes_dir = None  # a local root: the mesh files the parquets name
+            if storage.shared:
+                seed = read_baseline_record(trajectories_dir)["plan"]["seed"]
+                location = storage.location(BASELINE_MESHES_STAGE, task.key_prefix, method, f"seed_{seed}")
+                meshes_dir = storage.fetch(location)
+                if meshes_dir is None:
+                    raise AffordGenError(f"{location}: not published; materialise {BASELINE_TRAJECTORIES_STAGE} "
+                                         f"for {method} again")
+            source_demos = storage.input_dir(SOURCE_STAGE, task.name) / DEMOS_DIR
+            with storage.output_dir(BASELINE_EPISODES_STAGE, task.key_prefix, method) as tmp:
                 summaries = render_baseline_episodes(
-                    task.name, trajectories_dir, storage.stage_dir(SOURCE_STAGE, task.name) / DEMOS_DIR, tmp,
+                    task.name, trajectories_dir, source_demos, tmp,
                     RenderConfig(include_failures=config.include_failures, occlude_goal=config.occlude_goal,
                                  seed=config.seed, render_source_clouds=config.render_source_clouds),
                     progress=lambda i, r: context.log.info(f"{task.name}/{method} episode {r['episode']}: "
-                                                           f"{r['frames']} frames"))
+                                                           f"{r['frames']} frames"), meshes_dir=meshes_dir)
                 if not summaries:
-                    raise AffordGenError(f"{trajectories_dir}: no successful {method} trajectory to render")
+                    raise AffordGenError(f"{storage.location(BASELINE_TRAJECTORIES_STAGE, task.key_prefix, method)}"
+                                         f": no successful {method} trajectory to render")
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
         metadata: dict[str, object] = {
@@ -185,7 +209,7 @@ def build_baseline_episodes(task: TaskSpec) -> dg.AssetsDefinition:
             "episodes": sum(len(s.episodes) for s in summaries),
             "frames": sum(s.frames for s in summaries),
             "seconds": round(sum(s.seconds for s in summaries), 2),
-            "path": dg.MetadataValue.path(str(out_dir)),
+            "path": dg.MetadataValue.path(storage.location(BASELINE_EPISODES_STAGE, task.key_prefix, method)),
         }
         picture = next((s.picture for s in summaries if s.picture is not None), None)
         if picture is not None:
@@ -210,4 +234,5 @@ def baseline_episode_folders(storage: StorageRoot, task: TaskSpec, method: str):
     """The episodes folders of one task's baseline method (what ``<task>/dataset`` reads for its recipes)."""
     from affordgen_ops.baselines.episodes import episode_folders
 
-    return episode_folders(storage.stage_dir(BASELINE_EPISODES_STAGE, task.key_prefix, method))
+    folder = storage.input_dir(BASELINE_EPISODES_STAGE, task.key_prefix, method, required=False)
+    return episode_folders(folder) if folder is not None else []

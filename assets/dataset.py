@@ -4,6 +4,8 @@ Statically partitioned by recipe (``assets.partitions.dataset_partitions``, ``co
 and reading every partition of ``<task>/episodes``. The recipe's method picks the episodes
 (``affordgen_ops.episodes.dataset.SELECTORS``: ``affordgen`` takes seen meshes x episodes per mesh, by
 stable hash); the store is ``<storage>/dataset/<task>/<recipe>/dataset.zarr``. It reads episode files only.
+On a shared (URL) root every published episodes folder is fetched first (selection reads their records) and
+the recipe's folder is published once the store is written.
 """
 
 
@@ -50,27 +52,31 @@ def build_dataset(task: TaskSpec) -> dg.AssetsDefinition:
         from affordgen_ops.episodes.folder import RECORD_NAME
 
         recipe = DATASET_RECIPES[context.partition_key]
-        store = storage.stage_dir(DATASET_STAGE, task.key_prefix, recipe.key) / STORE_NAME
+        store_location = storage.location(DATASET_STAGE, task.key_prefix, recipe.key, STORE_NAME)
         try:
-            root = storage.stage_dir(EPISODES_STAGE, task.key_prefix)
-            folders = sorted(p for p in root.iterdir() if (p / RECORD_NAME).is_file()) if root.is_dir() else []
+            # local copies of every mesh's episodes (read in place locally, fetched from a shared root)
             if recipe.method in BASELINE_METHODS:  # demogen_1xN / cpgen_Nx1: the baselines' own episodes
                 folders = baseline_episode_folders(storage, task, recipe.method)
+            else:
+                folders = [p for p in storage.input_dirs(EPISODES_STAGE, task.key_prefix)
+                           if (p / RECORD_NAME).is_file()]
             refs = episode_refs(folders, task.name)
             chosen = select_for_recipe(refs, recipe, config.seed)
             meshes = sorted({p.name for p in folders})
             split = {"seen": sorted(m for m in meshes if mesh_split(m) == "seen"),
                      "unseen": sorted(m for m in meshes if mesh_split(m) == "unseen"),
                      "train": sorted({r.mesh for r in chosen})}
-            summary = export_dataset(
-                chosen, store, task.name,
-                {"recipe": {"key": recipe.key, "method": recipe.method, "meshes": recipe.meshes,
-                            "demos_per_mesh": recipe.demos_per_mesh, "seed": config.seed}, "split": split},
-                progress=lambda i, n: context.log.info(f"{task.name}/{recipe.key}: episode {i}/{n}"))
+            # export_dataset writes the store atomically itself; a shared root gets its folder published after
+            with storage.output_target(DATASET_STAGE, task.key_prefix, recipe.key) as folder:
+                summary = export_dataset(
+                    chosen, folder / STORE_NAME, task.name,
+                    {"recipe": {"key": recipe.key, "method": recipe.method, "meshes": recipe.meshes,
+                                "demos_per_mesh": recipe.demos_per_mesh, "seed": config.seed}, "split": split},
+                    progress=lambda i, n: context.log.info(f"{task.name}/{recipe.key}: episode {i}/{n}"))
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
         return dg.MaterializeResult(metadata={
-            "path": dg.MetadataValue.path(str(store)),
+            "path": dg.MetadataValue.path(store_location),
             "episodes": summary.episodes,
             "frames": summary.frames,
             "meshes": dg.MetadataValue.json(summary.meshes),

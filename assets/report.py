@@ -4,18 +4,21 @@
 AffordGen grid, ``demogen_*``, ``cpgen_*``) from ``<storage>/evaluation/<task>/<recipe>/<group>/``; a
 partition that has not is "not evaluated" in its table, never 0. ``report`` reads every task's and writes
 the paper's Table 1 (in-category tasks) and Table 3 (cross-category). The folders are
-``<storage>/report/<task>/`` and ``<storage>/report/all/``, each written as a whole. All the work is
-``affordgen_ops.report``.
+``<storage>/report/<task>/`` and ``<storage>/report/all/``, each written as a whole. On a shared (URL)
+root each recipe's evaluation is fetched (``evaluation_dirs``) and the report folder published. All the work
+is ``affordgen_ops.report``.
 """
+
+from pathlib import Path
 
 import dagster as dg
 
-from affordgen_ops.conventions import TASKS, TaskSpec
+from affordgen_ops.conventions import DATASET_RECIPES, TASKS, TaskSpec
 from affordgen_ops.errors import AffordGenError
-from affordgen_ops.report.build import OVERALL_SCOPE, REPORT_STAGE
+from affordgen_ops.report.build import MARKDOWN_NAME, OVERALL_SCOPE, REPORT_STAGE, ROLLOUTS_DIR
 from affordgen_ops.versioning import code_version
 from assets.canonical_meshes import png_markdown
-from assets.evaluation import evaluation_asset_key
+from assets.evaluation import EVALUATION_STAGE, evaluation_asset_key
 from assets.failures import one_line_failure
 from assets.resources import StorageRoot
 
@@ -27,15 +30,24 @@ def report_asset_key(task: TaskSpec) -> dg.AssetKey:
 OVERALL_REPORT_KEY = dg.AssetKey([REPORT_STAGE])
 
 
-def _metadata(output, title: str) -> dict:
+def _metadata(output, title: str, storage: StorageRoot, scope: str) -> dict:
+    """The report's metadata, naming where its files are (published ones by their URL)."""
     return {
-        "path": dg.MetadataValue.path(str(output.folder)),
+        "path": dg.MetadataValue.path(storage.location(REPORT_STAGE, scope)),
         "table": dg.MetadataValue.md(output.table),
-        "report": dg.MetadataValue.path(str(output.folder / "report.md")),
+        "report": dg.MetadataValue.path(storage.location(REPORT_STAGE, scope, None, MARKDOWN_NAME)),
         "chart": png_markdown(output.chart, title),
         "evaluated_groups": output.evaluated,
-        "rollouts": dg.MetadataValue.json([str(p) for p in output.rollouts]),
+        "rollouts": dg.MetadataValue.json([storage.location(REPORT_STAGE, scope, None, ROLLOUTS_DIR, p.name)
+                                           for p in output.rollouts]),
     }
+
+
+def evaluation_dirs(storage: StorageRoot, task: TaskSpec) -> dict[str, Path]:
+    """recipe -> local folder of every recipe of ``task`` that has an evaluation (fetched from a shared root)."""
+    found = {recipe: storage.input_dir(EVALUATION_STAGE, task.key_prefix, recipe, required=False)
+             for recipe in DATASET_RECIPES}
+    return {recipe: folder for recipe, folder in found.items() if folder is not None}
 
 
 def build_task_report(task: TaskSpec) -> dg.AssetsDefinition:
@@ -52,11 +64,17 @@ def build_task_report(task: TaskSpec) -> dg.AssetsDefinition:
         from affordgen_ops.report import write_task_report
 
         try:
-            output = write_task_report(storage.root, task.name, storage.stage_dir(REPORT_STAGE, task.key_prefix))
+            evaluations = evaluation_dirs(storage, task)
+            # write_task_report writes its folder atomically itself; a shared root gets it published after
+            with storage.output_target(REPORT_STAGE, task.key_prefix) as folder:
+                output = write_task_report(None, task.name, folder, evaluation_dirs=evaluations,
+                                           published_as=storage.location(REPORT_STAGE, task.key_prefix))
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
-        context.log.info(f"{task.name}: {output.evaluated} evaluated groups; report in {output.folder}")
-        return dg.MaterializeResult(metadata=_metadata(output, f"{task.name} success per mesh"))
+        context.log.info(f"{task.name}: {output.evaluated} evaluated groups; report in "
+                         f"{storage.location(REPORT_STAGE, task.key_prefix)}")
+        return dg.MaterializeResult(metadata=_metadata(output, f"{task.name} success per mesh", storage,
+                                                       task.key_prefix))
 
     return report
 
@@ -75,10 +93,14 @@ def build_overall_report() -> dg.AssetsDefinition:
         from affordgen_ops.report import write_overall_report
 
         try:
-            output = write_overall_report(storage.root, storage.stage_dir(REPORT_STAGE, OVERALL_SCOPE))
+            evaluations = {name: evaluation_dirs(storage, spec) for name, spec in TASKS.items()}
+            with storage.output_target(REPORT_STAGE, OVERALL_SCOPE) as folder:
+                output = write_overall_report(None, folder, evaluation_dirs=evaluations)
         except AffordGenError as exc:
             raise one_line_failure(context, exc) from None
-        context.log.info(f"{output.evaluated} evaluated groups over every task; report in {output.folder}")
-        return dg.MaterializeResult(metadata=_metadata(output, "unseen success per task and recipe"))
+        context.log.info(f"{output.evaluated} evaluated groups over every task; report in "
+                         f"{storage.location(REPORT_STAGE, OVERALL_SCOPE)}")
+        return dg.MaterializeResult(metadata=_metadata(output, "unseen success per task and recipe", storage,
+                                                       OVERALL_SCOPE))
 
     return report

@@ -19,7 +19,15 @@ import dagster as dg
 from affordgen_ops.conventions import BUNDLED_MESH_LIBRARY, stage_dir
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.meshes.catalog import MeshEntry, resolve_key
-from affordgen_ops.storage import atomic_directory, fetch_directory, join_location, local_root, publish_directory
+from affordgen_ops.storage import (
+    COMPLETE_MARKER,
+    atomic_directory,
+    fetch_directory,
+    join_location,
+    local_root,
+    publish_directory,
+    read_marker,
+)
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,6 +37,20 @@ def default_cache() -> Path:
     project's cache folder (``$AFFORDGEN_CACHE`` or ``<repo>/.cache/affordgen``, as the features' and hulls')."""
     root = os.environ.get("AFFORDGEN_CACHE")
     return (Path(root) if root else PROJECT_ROOT / ".cache" / "affordgen") / "storage"
+
+
+def published_children(location: str) -> list[str]:
+    """The names of the published folders directly under the URL ``location`` (those with a completion
+    marker), in name order; none when nothing is there."""
+    from upath import UPath
+
+    path = UPath(location)
+    try:
+        entries = path.fs.ls(path.path, detail=True)
+    except FileNotFoundError:
+        return []
+    names = sorted({e["name"].rstrip("/").rsplit("/", 1)[-1] for e in entries if e.get("type") == "directory"})
+    return [n for n in names if read_marker(join_location(location, n)) is not None]
 
 
 class MeshLibrary(dg.ConfigurableResource):
@@ -100,6 +122,56 @@ class StorageRoot(dg.ConfigurableResource):
             raise AffordGenError(f"{url}: not published (no completion marker); materialise {stage} for "
                                  f"{partition_key or scope} first")
         return fetched
+
+    def input_dirs(self, stage: str, scope: str) -> list[Path]:
+        """Local folders of every partition of a stage's scope there is, in name order (what a reader of a
+        whole stage, such as the dataset over every mesh's episodes, iterates).
+
+        A local root: the scope's sub-folders, read in place (hidden temporary ones left out). A shared root:
+        every child of the scope's URL that is published, fetched into the cache; one without its completion
+        marker (being published, or interrupted) is left out, as a missing folder is locally.
+        """
+        local = local_root(self.root)
+        if local is not None:
+            folder = stage_dir(local, stage, scope)
+            return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")) \
+                if folder.is_dir() else []
+        found = (self.fetch(join_location(self.location(stage, scope), name))
+                 for name in published_children(self.location(stage, scope)))
+        return [p for p in found if p is not None]  # (one withdrawn between the listing and the fetch)
+
+    def fetch(self, location: str) -> Path | None:
+        """A local copy of the folder published at ``location`` (a path or URL under this root, for folders
+        below a partition such as a policy's checkpoints); ``None`` when there is none."""
+        return fetch_directory(location, self.cache_path / "fetched")
+
+    def publish(self, folder: Path, location: str) -> None:
+        """Publish the finished local ``folder`` at ``location`` (a URL under this root), leaving ``folder``
+        where it is; a local root renames a copy into place (``publish_directory``)."""
+        publish_directory(folder, location)
+
+    def remove(self, location: str) -> None:
+        """Remove the folder at ``location``: a shared root withdraws each completion marker first, so no
+        reader accepts a half-removed folder."""
+        local = local_root(location)
+        if local is not None:
+            shutil.rmtree(local, ignore_errors=True)
+            return
+        from upath import UPath
+
+        path = UPath(location)
+        fs, base = path.fs, path.path.rstrip("/")
+        if not fs.exists(base):
+            return
+        for marker in sorted((m for m in fs.find(base) if m.endswith("/" + COMPLETE_MARKER)), key=len):
+            fs.rm_file(marker)  # every folder inside stops being published before any of its files goes
+        fs.rm(base, recursive=True)
+
+    @contextlib.contextmanager
+    def scratch(self) -> Iterator[Path]:
+        """A private local folder for work a stage does not publish as its output (removed after)."""
+        with self._staging() as staging:
+            yield staging
 
     @contextlib.contextmanager
     def output_dir(self, stage: str, scope: str, partition_key: str | None = None) -> Iterator[Path]:

@@ -204,7 +204,7 @@ def run_demo(plan: DemoPlan, progress: bool = True, log_level: str = "CRITICAL")
     start = time.monotonic()
     instance = dg.DagsterInstance.get()
     library = Path(defs.resources["mesh_library"].root)
-    storage = Path(defs.resources["storage"].root)
+    storage = defs.resources["storage"]  # a folder or a URL (docs/scale.md, "Shared storage")
     tasks = [TASKS[t] for t in plan.tasks]
     categories = sorted({t.category for t in tasks})
     keys = sync_partitions(instance, library, categories)
@@ -237,7 +237,7 @@ def run_demo(plan: DemoPlan, progress: bool = True, log_level: str = "CRITICAL")
         if len(report.failed) > failures:
             source_failed.add(task.name)
         row.source_demos = int(_latest_metadata(instance, dg.AssetKey(SOURCE_STAGE), task.name).get("episodes", 0))
-        row.files.append(str(storage / SOURCE_STAGE / task.name / "demos"))
+        row.files.append(storage.location(SOURCE_STAGE, task.name, None, "demos"))
         bar.update(1)
 
     for category, mesh in sorted(mesh_work):  # 2. canonical meshes and correspondences of the chosen meshes
@@ -270,7 +270,7 @@ def run_demo(plan: DemoPlan, progress: bool = True, log_level: str = "CRITICAL")
                 row.meshes.append(mesh)
                 row.attempts += int(meta.get("attempts", 0))
                 row.successes += int(meta.get("successes", 0))
-        row.files.append(str(storage / TRAJECTORIES_STAGE / task.key_prefix))
+        row.files.append(storage.location(TRAJECTORIES_STAGE, task.key_prefix))
 
     for task, key in downstream:  # 4. every later stage the code location has
         name = "/".join(key.path)

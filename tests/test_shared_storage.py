@@ -236,7 +236,8 @@ def test_canonical_meshes_asset_publishes_to_a_url_root(tmp_path: Path, memory_r
 @pytest.mark.slow
 def test_the_chain_to_trajectories_runs_on_a_url_root(make_project, tmp_path: Path, memory_root: str,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
-    """Source, canonical mesh, correspondence and trajectories of one knife, every file through memory://."""
+    """Source, canonical mesh, correspondence, trajectories and DemoGen-style trajectories of one knife, every
+    file through memory://."""
     import shutil
 
     from affordgen_ops.trajectories.source import record_source_demo
@@ -277,4 +278,175 @@ def test_the_chain_to_trajectories_runs_on_a_url_root(make_project, tmp_path: Pa
     record = instance.fetch_materializations(dg.AssetRecordsFilter(
         asset_key=dg.AssetKey(["knife_cut", "trajectories"]), asset_partitions=["knife_000"]), limit=1).records[0]
     assert record.asset_materialization.metadata["parquet"].value == f"{url}/trajectories.parquet"
+
+    # the DemoGen-style baseline on the same root: its copy's mesh published before the parquet naming it
+    # (its episodes, rendered from the fetched mesh, take 30 s more: run by hand, not here)
+    baseline = defs.get_assets_def(dg.AssetKey(["knife_cut", "baseline_trajectories"]))
+    demogen = dg.materialize([baseline], partition_key="demogen", instance=instance, raise_on_error=False,
+                             resources={**defs.resources, "storage": StorageRoot(root=memory_root,
+                                                                                 cache=str(tmp_path / "baselines"))},
+                             run_config={"ops": {"knife_cut__baseline_trajectories": {"config": {"demos": 1}}}})
+    assert demogen.success, _failure_line(demogen)
+    assert {"baseline.json", "knife_004/trajectories.parquet"} <= set(
+        read_marker(f"{memory_root}/baseline_trajectories/knife_cut/demogen")["files"])
+    assert "knife_004/mesh.obj" in read_marker(f"{memory_root}/baseline_meshes/knife_cut/demogen/seed_0")["files"]
     assert not (tmp_path / "storage").exists()  # nothing went to a local storage folder
+
+
+def _episodes_folder(folder: Path, task: str, mesh: str, episodes: int, seed: int) -> Path:
+    """An episodes folder as ``render_episodes`` leaves it (real MCAPs in the episodes' schema, 1024 points a
+    step, and ``episodes.json``), its clouds and actions the synthetic reaching ones: no rendering needed."""
+    import numpy as np
+
+    from affordgen_ops.demos.data import Demo
+    from affordgen_ops.episodes.folder import RECORD_NAME
+    from affordgen_ops.episodes.record import RECORD_SCHEMA, write_episode
+    from affordgen_ops.policy.synthetic import make_episodes
+    from affordgen_ops.storage import sha256_file
+
+    cloud, state, action, ends = make_episodes(episodes, seed, steps=10, num_points=1024)
+    folder.mkdir(parents=True)
+    records, start = [], 0
+    for e, end in enumerate(ends):
+        steps, pose = int(end - start), np.array([0, 0, 0, 1, 0, 0, 0], dtype=float)
+        demo = Demo(task=task, control_freq=20.0, joint_names=[f"joint_{i}" for i in range(9)],
+                    qpos=state[start:end].astype(float), qvel=np.zeros((steps, 9)), ee_pose=np.tile(pose, (steps, 1)),
+                    gripper_width=np.zeros(steps), gripper_command=action[start:end, -1].astype(float),
+                    action=action[start:end].astype(float), object_pose=np.tile(pose, (steps, 1, 1)),
+                    goal_pose=np.tile(pose, (steps, 1)), points=cloud[start:end],
+                    point_rgb=np.zeros((steps, 1024, 3), np.uint8), point_segment=np.zeros((steps, 1024), np.uint8),
+                    success=True)
+        path = write_episode(folder / f"episode_{e:04d}.mcap", demo)
+        records.append({"file": path.name, "episode": e, "success": True, "sha256": sha256_file(path)})
+        start = int(end)
+    (folder / RECORD_NAME).write_text(json.dumps({"schema": RECORD_SCHEMA, "task": task, "mesh": mesh,
+                                                  "episodes": records}))
+    return folder
+
+
+def _only(result: dg.ExecuteInProcessResult) -> dict:
+    """The metadata of the run's one materialisation, as plain values."""
+    event = result.get_asset_materialization_events()[0]
+    return {k: v.value for k, v in event.materialization.metadata.items()}
+
+
+@pytest.mark.sim
+def test_dataset_policy_evaluation_and_reports_run_on_a_url_root(tmp_path: Path, memory_root: str) -> None:
+    """Published episodes -> dataset -> policy -> evaluation -> reports, each step on its own "machine" (its own
+    cache, so every input is fetched from memory://, never found locally), every output published there."""
+    from affordgen_ops.conventions import TASKS, mesh_split
+    from assets.dataset import build_dataset
+    from assets.evaluation import build_evaluation
+    from assets.policy import build_policy
+    from assets.report import build_overall_report, build_task_report
+    from assets.resources import MeshLibrary
+
+    task, recipe = TASKS["knife-cut"], "affordgen_3x3"
+    seen = [k for k in (f"knife_{i:03d}" for i in range(40)) if mesh_split(k) == "seen"][:4]
+    for i, mesh in enumerate(seen[:3]):
+        publish_directory(_episodes_folder(tmp_path / "render" / mesh, task.name, mesh, 3, i),
+                          f"{memory_root}/episodes/knife_cut/{mesh}")
+    write_location_bytes(f"{memory_root}/episodes/knife_cut/{seen[3]}/episodes.json", b"{}")  # no marker: not there
+    library = MeshLibrary(root=str(REPO_ROOT / "data" / "meshes"))
+
+    def run(asset: dg.AssetsDefinition, machine: str, config: dict | None = None, partition: str | None = recipe):
+        resources = {"storage": StorageRoot(root=memory_root, cache=str(tmp_path / machine)), "mesh_library": library}
+        op = asset.node_def.name
+        return dg.materialize([asset], partition_key=partition, instance=instance, resources=resources,
+                              run_config={"ops": {op: {"config": config}}} if config else None)
+
+    (tmp_path / "home").mkdir()
+    with dg.instance_for_test(temp_dir=str(tmp_path / "home")) as instance:
+        dataset = _only(run(build_dataset(task), "dataset_machine"))
+        assert dataset["path"] == f"{memory_root}/dataset/knife_cut/{recipe}/dataset.zarr"
+        assert dataset["episodes"] == 9 and dataset["meshes"] == sorted(seen[:3])
+        assert "dataset.zarr/.zattrs" in read_marker(f"{memory_root}/dataset/knife_cut/{recipe}")["files"]
+
+        policy = _only(run(build_policy(task), "policy_machine",
+                           {"steps": 4, "batch_size": 8, "device": "cpu", "checkpoint_every": 2}))
+        assert policy["path"] == f"{memory_root}/policy/knife_cut/{recipe}" and policy["steps"] == 4
+        assert {"policy.safetensors", "config.json", "training.json", "loss_curve.png"} <= set(
+            read_marker(policy["path"])["files"])
+        from upath import UPath
+
+        checkpoints = UPath(f"{memory_root}/policy_checkpoints")  # removed once the policy is published
+        assert checkpoints.exists() and not [p for p in checkpoints.rglob("*") if p.is_file()]
+
+        evaluation = _only(run(build_evaluation(task), "evaluation_machine",
+                               {"poses": 1, "seen_meshes": 0, "unseen_meshes": 0, "max_steps": 16}))
+        url = f"{memory_root}/evaluation/knife_cut/{recipe}"
+        assert evaluation["path"] == url and evaluation["source_rollouts"] == 1
+        assert evaluation["source_mcaps"] == [f"{url}/source/{task.source_mesh_key}/rollouts/000.mcap"]
+        assert {"source/summary.json", f"source/{task.source_mesh_key}/rollouts/000.mcap"} <= set(
+            read_marker(url)["files"])
+
+        report = _only(run(build_task_report(task), "report_machine", partition=None))
+        assert report["path"] == f"{memory_root}/report/knife_cut" and report["evaluated_groups"] == 1
+        assert report["rollouts"] == [f"{memory_root}/report/knife_cut/rollouts/{recipe}__source__"
+                                      f"{task.source_mesh_key}__failure__000.mcap"]  # 16 steps: too short to cut
+        fetched = StorageRoot(root=memory_root, cache=str(tmp_path / "reader")).input_dir("report", "knife_cut")
+        data = json.loads((fetched / "report.json").read_text())
+        assert [(c["recipe"], c["group"], c["successes"], c["rollouts"]) for c in data["cells"]
+                if c["status"] == "measured"] == [(recipe, "source", 0, 1)]
+        assert data["rollouts"] == report["rollouts"] and (fetched / "rollouts").is_dir()
+        overall = _only(run(build_overall_report(), "report_machine", partition=None))
+        assert overall["evaluated_groups"] == 1 and "knife-cut source" in overall["table"]
+        assert "Table 3" in read_location_bytes(f"{memory_root}/report/all/report.md").decode()
+
+
+def test_a_policy_resumed_on_another_machine_starts_from_the_published_checkpoint(tmp_path: Path,
+                                                                                  memory_root: str) -> None:
+    """Training stopped after its checkpoint at step 4 went up; the asset, run with another cache (another
+    machine), fetches it and finishes with the weights of an uninterrupted run, bit for bit."""
+    from affordgen_ops.conventions import TASKS
+    from affordgen_ops.policy.dataset import load_store
+    from affordgen_ops.policy.synthetic import write_synthetic_store
+    from affordgen_ops.policy.train import prepare_config, train_policy
+    from assets.policy import CheckpointMirror, PolicyTrainingConfig, build_policy
+    from assets.resources import published_children
+
+    recipe, settings = "affordgen_4x5", {"steps": 6, "batch_size": 8, "device": "cpu", "checkpoint_every": 2}
+    (tmp_path / "home").mkdir()
+    with dg.instance_for_test(temp_dir=str(tmp_path / "home")) as instance:
+        def train(machine: str) -> dg.ExecuteInProcessResult:
+            return dg.materialize([build_policy(TASKS["mug-hang"])], partition_key=recipe, instance=instance,
+                                  resources={"storage": StorageRoot(root=memory_root, cache=str(tmp_path / machine))},
+                                  run_config={"ops": {"mug_hang__policy": {"config": settings}}}, raise_on_error=False)
+
+        missing = train("machine_a")  # no store published yet: one line naming the URL
+        message = next(e for e in missing.all_events if e.is_step_failure).step_failure_data.error.message
+        assert f"{memory_root}/dataset/mug_hang/{recipe}: not published" in message
+
+        store_dir = tmp_path / "dataset" / recipe
+        write_synthetic_store(store_dir / "dataset.zarr", n_episodes=4, seed=0, steps=20, num_points=64,
+                              task="mug-hang")
+        publish_directory(store_dir, f"{memory_root}/dataset/mug_hang/{recipe}")
+
+        # machine A: trains with the asset's mirror and is stopped at step 5 (after the checkpoint at 4)
+        machine_a = StorageRoot(root=memory_root, cache=str(tmp_path / "machine_a"))
+        store = load_store(machine_a.input_dir("dataset", "mug_hang", recipe) / "dataset.zarr")
+        config = prepare_config(PolicyTrainingConfig(**settings).to_policy_config("mug-hang"), store)
+        run_url = machine_a.location("policy_checkpoints", "mug_hang", recipe,
+                                     f"{config.training_identity()}_{store.fingerprint}")
+        mirror = CheckpointMirror(machine_a, run_url, tmp_path / "a_checkpoints")
+
+        def stop_at_5(report) -> None:
+            if report.step == 5:
+                raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            train_policy(store, config, tmp_path / "a_policy", checkpoint_dir=tmp_path / "a_checkpoints",
+                         progress=stop_at_5, on_checkpoint=mirror.publish)
+        assert published_children(run_url) == ["step_00000004"]  # step 2's removed once step 4 was up
+
+        resumed = train("machine_b")
+        assert resumed.success and _only(resumed)["resumed_from"] == 4 and _only(resumed)["steps"] == 6
+        assert published_children(run_url) == []  # the run's checkpoints go once its policy is published
+        assert not list((tmp_path / "machine_b").rglob("state.safetensors"))  # and its fetched copy at once
+        policy = StorageRoot(root=memory_root, cache=str(tmp_path / "reader")).input_dir("policy", "mug_hang", recipe)
+        whole = train_policy(store, config, tmp_path / "whole").folder
+        import torch
+        from safetensors.torch import load_file
+
+        got, expected = load_file(str(policy / "policy.safetensors")), load_file(str(whole / "policy.safetensors"))
+        assert got.keys() == expected.keys() and all(torch.equal(got[k], expected[k]) for k in got)

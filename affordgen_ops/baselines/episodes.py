@@ -18,8 +18,14 @@ from affordgen_ops.errors import AffordGenError
 
 
 def render_baseline_episodes(task: str, trajectories_dir: Path, source_demos_dir: Path, out_dir: Path,
-                             config=None, progress: Callable[[int, dict[str, Any]], None] | None = None) -> list:
-    """Render every mesh of the baseline run in ``trajectories_dir`` into ``out_dir/<mesh>``; the summaries."""
+                             config=None, progress: Callable[[int, dict[str, Any]], None] | None = None,
+                             meshes_dir: Path | None = None) -> list:
+    """Render every mesh of the baseline run in ``trajectories_dir`` into ``out_dir/<mesh>``; the summaries.
+
+    The meshes are the files the parquets name, or ``meshes_dir/<mesh>/mesh.obj`` when it is given (the run's
+    meshes folder fetched from a shared storage root: the recorded paths are the generating machine's).
+    """
+    from affordgen_ops.canonical_store import MESH_FILE
     from affordgen_ops.episodes.render import RenderConfig, render_episodes
 
     record = read_baseline_record(Path(trajectories_dir))
@@ -30,9 +36,10 @@ def render_baseline_episodes(task: str, trajectories_dir: Path, source_demos_dir
         if mesh.get("error") or not mesh.get("successes"):
             continue
         parquet = Path(trajectories_dir) / mesh["parquet"]
+        mesh_file = Path(meshes_dir) / mesh["name"] / MESH_FILE if meshes_dir is not None else None
         summaries.append(render_episodes(task, parquet, Path(source_demos_dir), Path(out_dir) / mesh["name"],
-                                         config or RenderConfig(), mesh_content_hash=mesh.get("content_hash"),
-                                         progress=progress))
+                                         config or RenderConfig(), mesh_file=mesh_file,
+                                         mesh_content_hash=mesh.get("content_hash"), progress=progress))
     return summaries
 
 

@@ -14,6 +14,7 @@ from evaluation's. The stretch factors of copy ``i`` depend on the run seed and 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,8 +65,16 @@ def check_method(method: str) -> None:
 def category_boxes(canonical_dir: Path) -> dict[str, tuple[float, float, float]]:
     """The canonical box extents of every canonical mesh under ``canonical_dir`` (``<storage>/canonical_meshes/
     <category>``), by key: both splits, since only their boxes are used."""
+    return canonical_boxes(p.parent for p in sorted(Path(canonical_dir).glob(f"*/{RECORD_FILE}")))
+
+
+def canonical_boxes(folders: Iterable[Path]) -> dict[str, tuple[float, float, float]]:
+    """The canonical box extents of the given canonical mesh folders (each one partition's, as a shared
+    storage root's reader fetches them), by key; a folder without a record is skipped."""
     boxes = {}
-    for record_path in sorted(Path(canonical_dir).glob(f"*/{RECORD_FILE}")):
+    for record_path in (Path(f) / RECORD_FILE for f in folders):
+        if not record_path.is_file():
+            continue
         try:
             record = json.loads(record_path.read_text())
             boxes[str(record["key"])] = tuple(float(e) for e in record["extents_m"])

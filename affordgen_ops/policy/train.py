@@ -129,11 +129,14 @@ def train_policy(
     out_dir: Path | str,
     checkpoint_dir: Path | str | None = None,
     progress: Callable[[StepReport], None] | None = None,
+    on_checkpoint: Callable[[Path], None] | None = None,
 ) -> TrainResult:
     """Train (or resume) a policy and write its folder (``checkpoint.save_policy``) into ``out_dir``.
 
     ``checkpoint_dir`` defaults to ``out_dir/checkpoints`` and is removed once the policy is written.
-    ``progress`` is called after every step (an exception it raises stops the run, as a kill would).
+    ``progress`` is called after every step (an exception it raises stops the run, as a kill would);
+    ``on_checkpoint`` with each checkpoint folder once it is written (to copy it where a later run on another
+    machine finds it: the asset publishes it to a shared storage root).
     """
     store = dataset if isinstance(dataset, EpisodeStore) else load_store(dataset)
     config = prepare_config(config, store)
@@ -184,8 +187,11 @@ def train_policy(
         elapsed = seconds_before + time.perf_counter() - clock
         done = step + 1
         if done % config.checkpoint_every == 0 and done < steps:
-            ckpt.save_training_state(checkpoint_dir, _training_state(done, model, ema, optimizer, lr_scheduler,
-                                                                     losses, config, store, elapsed))
+            saved = ckpt.save_training_state(checkpoint_dir, _training_state(done, model, ema, optimizer,
+                                                                             lr_scheduler, losses, config, store,
+                                                                             elapsed))
+            if on_checkpoint is not None:
+                on_checkpoint(saved)
         if progress is not None:
             progress(StepReport(done, steps, losses[-1], lr_scheduler.get_last_lr()[0], elapsed))
 

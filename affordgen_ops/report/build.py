@@ -10,6 +10,7 @@ in-category tasks, Table 3 over the cross-category ones, and a chart of every ta
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ from affordgen_ops.report.tables import (
     table3_markdown,
     task_table_markdown,
 )
-from affordgen_ops.storage import atomic_directory, write_bytes_atomic, write_json_atomic
+from affordgen_ops.storage import atomic_directory, join_location, write_bytes_atomic, write_json_atomic
 
 REPORT_STAGE = "report"
 OVERALL_SCOPE = "all"
@@ -66,11 +67,18 @@ def _sources(results: Results) -> list[dict[str, Any]]:
     return [g.to_json() for by_recipe in results.values() for groups in by_recipe.values() for g in groups.values()]
 
 
-def write_task_report(storage_root: Path, task: str, out_dir: Path | None = None, per_recipe: int = 2) -> ReportOutput:
-    """Read every recipe's evaluation of ``task`` and write its report folder."""
+def write_task_report(storage_root: Path | None, task: str, out_dir: Path | None = None, per_recipe: int = 2,
+                      evaluation_dirs: Mapping[str, Path] | None = None,
+                      published_as: str | None = None) -> ReportOutput:
+    """Read every recipe's evaluation of ``task`` and write its report folder.
+
+    ``evaluation_dirs`` (recipe -> local folder) instead of the folders under ``storage_root``, and
+    ``published_as`` (the URL ``out_dir`` is published to) for the names in ``report.json``: a shared
+    storage root's reader fetches the evaluations and publishes the report (``assets/report.py``).
+    """
     spec = TASKS[task]
     folder = Path(out_dir) if out_dir is not None else report_dir(storage_root, spec.key_prefix)
-    results: Results = {task: read_task_results(storage_root, task)}
+    results: Results = {task: read_task_results(storage_root, task, evaluation_dirs)}
     table = task_table_markdown(results, task)
     groups = [g for g in ("source", "unseen") if any(g in x for x in results[task].values())] or ["unseen"]
     markdown = "\n\n".join([
@@ -87,16 +95,19 @@ def write_task_report(storage_root: Path, task: str, out_dir: Path | None = None
         write_bytes_atomic(tmp / MARKDOWN_NAME, (markdown + "\n").encode())
         write_bytes_atomic(tmp / CHART_NAME, chart)
         copied = copy_rollouts(picked, tmp / ROLLOUTS_DIR)
-        data["rollouts"] = [str(folder / ROLLOUTS_DIR / p.name) for p in copied]
+        data["rollouts"] = [join_location(published_as or folder, ROLLOUTS_DIR, p.name) for p in copied]
         write_json_atomic(tmp / JSON_NAME, data)
     return ReportOutput(folder, markdown, table, chart, data, [folder / ROLLOUTS_DIR / p.name for p in copied],
                         sum(len(g) for g in results[task].values()))
 
 
-def write_overall_report(storage_root: Path, out_dir: Path | None = None) -> ReportOutput:
-    """Table 1 and Table 3 over every task's evaluations, and the chart of their unseen rates."""
+def write_overall_report(storage_root: Path | None, out_dir: Path | None = None,
+                         evaluation_dirs: Mapping[str, Mapping[str, Path]] | None = None) -> ReportOutput:
+    """Table 1 and Table 3 over every task's evaluations, and the chart of their unseen rates
+    (``evaluation_dirs``: task -> recipe -> local folder, instead of the folders under ``storage_root``)."""
     folder = Path(out_dir) if out_dir is not None else report_dir(storage_root, OVERALL_SCOPE)
-    results: Results = {t: read_task_results(storage_root, t) for t in TASKS}
+    results: Results = {t: read_task_results(storage_root, t, None if evaluation_dirs is None
+                                             else evaluation_dirs.get(t, {})) for t in TASKS}
     table1, table3 = table1_markdown(results), table3_markdown(results)
     markdown = "\n\n".join([
         "# Closed-loop success, all tasks", "Physical verdict; every rate with its 95 % Wilson interval and "

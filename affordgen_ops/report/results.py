@@ -11,6 +11,7 @@ A recipe or group with no folder is simply absent: the tables show it as "not ev
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -126,16 +127,27 @@ def read_group(group_dir: Path, task: str, recipe: str, group: str) -> GroupResu
     return _from_parquets(group_dir, task, recipe, group) if group_dir.is_dir() else None
 
 
-def read_task_results(storage_root: Path, task: str) -> dict[str, dict[str, GroupResult]]:
-    """recipe -> group -> result, for every recipe of ``DATASET_RECIPES`` the task has evaluated."""
+def read_task_results(storage_root: Path | None, task: str,
+                      evaluation_dirs: Mapping[str, Path] | None = None) -> dict[str, dict[str, GroupResult]]:
+    """recipe -> group -> result, for every recipe of ``DATASET_RECIPES`` the task has evaluated.
+
+    The recipes' folders are ``<storage_root>/evaluation/<task>/<recipe>/``, or ``evaluation_dirs`` (recipe ->
+    local folder; a recipe absent from it is not evaluated): what a shared storage root's reader fetched.
+    """
     if task not in TASKS:
         raise AffordGenError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
-    root = stage_dir(storage_root, EVALUATION_STAGE, TASKS[task].key_prefix)
+    if evaluation_dirs is None:
+        if storage_root is None:
+            raise AffordGenError(f"{task}: no storage root and no evaluation folders to read")
+        root = stage_dir(storage_root, EVALUATION_STAGE, TASKS[task].key_prefix)
+        evaluation_dirs = {recipe: root / recipe for recipe in DATASET_RECIPES}
     found: dict[str, dict[str, GroupResult]] = {}
     for recipe in DATASET_RECIPES:
+        if recipe not in evaluation_dirs:
+            continue
         groups = {}
         for group in GROUPS:
-            result = read_group(root / recipe / group, task, recipe, group)
+            result = read_group(Path(evaluation_dirs[recipe]) / group, task, recipe, group)
             if result is not None:
                 groups[group] = result
         if groups:
