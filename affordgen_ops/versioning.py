@@ -49,7 +49,18 @@ def _unit_files(root: Path, dotted: str) -> list[Path]:
 
 
 def _imports(path: Path, root: Path) -> set[str]:
-    """Dotted names of the followed packages that ``path`` imports (absolute and relative imports)."""
+    """Dotted names of the followed packages that ``path`` imports (absolute and relative imports).
+
+    Read once per file version and process (``_parsed_imports``): every asset's version walks much the same
+    files, and parsing them all again for each made importing the Definitions take seconds, paid by every
+    run and step process at its start.
+    """
+    stat = path.stat()
+    return _parsed_imports(path, root, stat.st_mtime_ns, stat.st_size)
+
+
+@cache
+def _parsed_imports(path: Path, root: Path, mtime_ns: int, size: int) -> frozenset[str]:
     tree = ast.parse(path.read_bytes(), filename=str(path))
     package = ".".join(path.relative_to(root).with_suffix("").parts[:-1])
     names: set[str] = set()
@@ -64,15 +75,23 @@ def _imports(path: Path, root: Path) -> set[str]:
                 module = node.module or ""
             names.add(module)
             names.update(f"{module}.{alias.name}" for alias in node.names)  # ``from pkg import submodule``
-    return {n for n in names if n.split(".")[0] in FOLLOWED_PACKAGES}
+    return frozenset(n for n in names if n.split(".")[0] in FOLLOWED_PACKAGES)
 
 
 def source_files(modules: Iterable[str], root: Path = PROJECT_ROOT) -> list[Path]:
     """Every project source file the given modules depend on (themselves included), sorted."""
     root = Path(root)
+    units: dict[str, list[Path]] = {}  # a package's files, listed once per call (not once per import of it)
+
+    def files_of(dotted: str) -> list[Path]:
+        unit = ".".join(dotted.split(".")[:2])  # what ``_unit_files`` reads of a dotted name
+        if unit not in units:
+            units[unit] = _unit_files(root, unit)
+        return units[unit]
+
     seen: set[Path] = set()
-    pending = [f for m in modules for f in _unit_files(root, m)]
-    missing = [m for m in modules if not _unit_files(root, m)]
+    pending = [f for m in modules for f in files_of(m)]
+    missing = [m for m in modules if not files_of(m)]
     if missing:
         raise ValueError(f"no source under {root} for {', '.join(missing)}")
     while pending:
@@ -81,7 +100,7 @@ def source_files(modules: Iterable[str], root: Path = PROJECT_ROOT) -> list[Path
             continue
         seen.add(path)
         for name in _imports(path, root):
-            pending.extend(f for f in _unit_files(root, name) if f not in seen)
+            pending.extend(f for f in files_of(name) if f not in seen)
     return sorted(seen, key=lambda p: p.relative_to(root).as_posix())
 
 
