@@ -70,7 +70,7 @@ def baseline_episodes_key(task: TaskSpec) -> dg.AssetKey:
 
 
 def build_baseline_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
-    from affordgen_ops.trajectories.generate import GENERATION_MODULES
+    from affordgen_ops.trajectories import GENERATION_MODULES
 
     @dg.asset(
         key=baseline_trajectories_key(task),

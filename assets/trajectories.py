@@ -119,7 +119,7 @@ def outcomes_png(summary) -> bytes:
 
 
 def build_trajectories(task: TaskSpec) -> dg.AssetsDefinition:
-    from affordgen_ops.trajectories.generate import GENERATION_MODULES
+    from affordgen_ops.trajectories import GENERATION_MODULES
 
     @dg.asset(
         key=trajectories_asset_key(task),

@@ -23,14 +23,16 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import torch
 import trimesh
 
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.storage import sha256_file
+
+if TYPE_CHECKING:  # torch is imported where it is used: importing this module (the Definitions do) stays cheap
+    import torch
 
 #: What the default backend runs, said plainly (the README quotes it).
 BUNDLED_WEIGHTS_DESCRIPTION = (
@@ -98,6 +100,7 @@ def convert_onnx_backbone(onnx_path: Path) -> dict[str, torch.Tensor]:
     output is added to, so the mapping follows the graph rather than the order of the tensors.
     """
     import onnx  # imported here: only conversion needs it
+    import torch
     from onnx import numpy_helper
 
     model = onnx.load(str(onnx_path))
@@ -214,6 +217,7 @@ _QKV = ("query", "key", "value")
 
 def official_to_hf(official: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Rename an official DINOv2 ViT-S/14 state dict (``blocks.N.attn.qkv`` ...) to ``Dinov2Model`` names."""
+    import torch
     out: dict[str, torch.Tensor] = {}
     for name, hf_name in _OFFICIAL_TOP_LEVEL:  # an official file may leave out the (unused) mask token
         out[hf_name] = official.get(name, torch.zeros(1, HIDDEN_SIZE)) if name == "mask_token" else official[name]
@@ -234,6 +238,7 @@ def official_to_hf(official: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]
 
 def hf_to_official(hf: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Inverse of ``official_to_hf``: write our weights in the official checkpoint's layout."""
+    import torch
     out: dict[str, torch.Tensor] = {name: hf[hf_name] for name, hf_name in _OFFICIAL_TOP_LEVEL}
     for i in range(NUM_LAYERS):
         src, dst = f"encoder.layer.{i}.", f"blocks.{i}."
@@ -249,6 +254,7 @@ def hf_to_official(hf: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 def load_official_checkpoint(path: Path) -> dict[str, torch.Tensor]:
     """Read an official-layout ``.pth`` (tensors only: ``weights_only=True``) and rename it for ``Dinov2Model``."""
+    import torch
     path = Path(path)
     if not path.is_file():
         raise AffordGenError(f"{path.name}: DINOv2 checkpoint not found at {path}")
@@ -272,6 +278,7 @@ def load_official_checkpoint(path: Path) -> dict[str, torch.Tensor]:
 
 def hub_state_dict() -> dict[str, torch.Tensor]:
     """Download the official ViT-S/14 checkpoint (only when the user asks for ``dinov2-hub``)."""
+    import torch
     try:
         official = torch.hub.load_state_dict_from_url(
             OFFICIAL_VITS14_URL, model_dir=str(cache_dir() / "hub"), map_location="cpu", weights_only=True,
@@ -389,9 +396,16 @@ class Dinov2Backend:
     def extract(self, views: Sequence[ViewLike], mesh: trimesh.Trimesh | None = None) -> FeatureMaps:
         return self.extract_layers(views, (self.layer,))[self.layer]
 
-    @torch.inference_mode()
     def extract_layers(self, views: Sequence[ViewLike], layers: Sequence[int]) -> dict[int, FeatureMaps]:
         """Feature maps of several layers from one forward pass (layers up to this backend's ``layer``)."""
+        import torch
+
+        with torch.inference_mode():
+            return self._extract_layers(views, layers)
+
+    def _extract_layers(self, views: Sequence[ViewLike], layers: Sequence[int]) -> dict[int, FeatureMaps]:
+        import torch
+
         if any(not 1 <= layer <= self.layer for layer in layers):
             raise AffordGenError(f"layers must be within 1..{self.layer} for this backend, got {list(layers)}")
         rgb = np.stack([np.asarray(v.rgb) for v in views]).astype(np.float32) / 255.0

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 import trimesh
 
 from affordgen_ops.correspondence.config import CorrespondenceConfig
@@ -34,6 +33,8 @@ class PreparedViews:
 
 def _upsample(maps: FeatureMaps, grid: int) -> np.ndarray:
     """Bilinear upsampling of a feature grid to ``grid`` x ``grid``, renormalised (sub-patch argmax)."""
+    import torch  # here, not at the top: the Definitions import this module and need no torch
+
     feats = maps.features
     if feats.shape[1] == grid and feats.shape[2] == grid:
         return feats

@@ -8,33 +8,34 @@ front camera, crop, farthest point sampling), ``limits`` (step limits, workspace
 ``poses`` (evaluation poses and seeds, disjoint from generation's), ``rollout`` (one rollout),
 ``recording`` (its MCAP), ``stats`` (Wilson intervals), ``table`` (per-mesh rollout tables and the
 summary), ``parallel`` (rollouts across processes).
+
+The names below load their module on first use (PEP 562): importing one light module of the package
+(``chart``, for the reports) must not pull in the simulator, as the Dagster definitions import it.
 """
 
-from affordgen_ops.evaluation.limits import STEP_LIMITS, SUCCESS_HOLD_STEPS, left_workspace
-from affordgen_ops.evaluation.parallel import EvaluationJob, evaluate_policy, plan_jobs
-from affordgen_ops.evaluation.policies import PolicySource, load_policy
-from affordgen_ops.evaluation.policy_protocol import RolloutPolicy, check_policy
-from affordgen_ops.evaluation.replay_policy import ReplayPolicy
-from affordgen_ops.evaluation.rollout import RolloutResult, run_rollout
-from affordgen_ops.evaluation.stats import wilson_interval
-from affordgen_ops.evaluation.table import EvaluationSummary, summarise, write_mesh_table
+from __future__ import annotations
 
-__all__ = [
-    "STEP_LIMITS",
-    "SUCCESS_HOLD_STEPS",
-    "EvaluationJob",
-    "EvaluationSummary",
-    "PolicySource",
-    "ReplayPolicy",
-    "RolloutPolicy",
-    "RolloutResult",
-    "check_policy",
-    "evaluate_policy",
-    "left_workspace",
-    "load_policy",
-    "plan_jobs",
-    "run_rollout",
-    "summarise",
-    "wilson_interval",
-    "write_mesh_table",
-]
+import importlib
+from typing import Any
+
+#: Each public name and the module of the package that defines it.
+_EXPORTS = {
+    "STEP_LIMITS": "limits", "SUCCESS_HOLD_STEPS": "limits", "left_workspace": "limits",
+    "EvaluationJob": "parallel", "evaluate_policy": "parallel", "plan_jobs": "parallel",
+    "PolicySource": "policies", "load_policy": "policies",
+    "RolloutPolicy": "policy_protocol", "check_policy": "policy_protocol",
+    "ReplayPolicy": "replay_policy",
+    "RolloutResult": "rollout", "run_rollout": "rollout",
+    "wilson_interval": "stats",
+    "EvaluationSummary": "table", "summarise": "table", "write_mesh_table": "table",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value

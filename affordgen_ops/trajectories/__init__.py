@@ -14,6 +14,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+#: The modules generation runs: their source hash (``versioning.code_version``) is the parquet's "version"
+#: and, with the asset's own module, the Dagster asset's code version. Nothing to bump by hand. (Here and not
+#: in ``generate``, so that the asset definitions read it without importing the simulator.)
+GENERATION_MODULES = ("affordgen_ops.trajectories",)
+
 _EXPORTS = {
     "generate_for_mesh": "generate",
     "GenerationConfig": "generate",
@@ -35,4 +40,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = sorted(_EXPORTS)
+__all__ = ["GENERATION_MODULES", *sorted(_EXPORTS)]

@@ -44,6 +44,7 @@ from affordgen_ops.conventions import SYMMETRIES_ABOUT_Z, TASKS, TaskSpec, is_ev
 from affordgen_ops.errors import AffordGenError, MeshInputError
 from affordgen_ops.experts.planning import PlanningConfig
 from affordgen_ops.sim.scene import TablePose, matrix_to_pq
+from affordgen_ops.trajectories import GENERATION_MODULES
 from affordgen_ops.trajectories.plan import (
     FAILURE_REASONS,
     Episode,
@@ -57,10 +58,6 @@ from affordgen_ops.trajectories.plan import (
 )
 from affordgen_ops.trajectories.poses import episode_seed, pose_coverage, sample_object_poses, sample_poses
 from affordgen_ops.trajectories.source import SourceTrajectory, goal_reference, load_source, load_sources
-
-#: The modules generation runs: their source hash (``versioning.code_version``) is the parquet's "version"
-#: and, with the asset's own module, the Dagster asset's code version. Nothing to bump by hand.
-GENERATION_MODULES = ("affordgen_ops.trajectories",)
 
 #: Tasks that generation refuses, and why: better one clear line than trajectories that replay half a task.
 #: (None today: shoe organizing, the one task of two objects, is generated object by object.)
