@@ -70,6 +70,17 @@ def test_dagster_and_dg_use_the_project_instance(tmp_path: Path) -> None:
     assert dg.returncode == 0, dg.stderr[-2000:]
 
 
+def test_the_code_location_loads_without_the_heavy_libraries() -> None:
+    """Every run, step process, daemon and UI reload imports the Definitions first: they import no torch,
+    SAPIEN or ManiSkill (loaded by the steps that use them), which keeps a run's start seconds shorter."""
+    probe = ("import sys, pipelines.definitions; "
+             "print(sorted(m for m in ('torch', 'sapien', 'mani_skill') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", probe], cwd=REPO_ROOT, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip().splitlines()[-1] == "[]"
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 def test_cli_records_a_demonstration_in_a_clean_environment(tmp_path: Path) -> None:
