@@ -60,6 +60,30 @@ def test_a_hole_keypoint_ends_in_the_loop_with_clearance() -> None:
     assert np.allclose(kept, beside) and none == 0.0
 
 
+def test_an_edge_keypoint_ends_at_the_middle_of_the_cutting_edge() -> None:
+    """A point voted toward the heel and into the blade (as on ``knife_generated_4003``) ends on the edge,
+    near the blade's middle; an estimate off the blade, or a mesh with no blade, is kept."""
+    import numpy as np
+    import trimesh
+
+    from affordgen_ops.correspondence.edges import EDGE_KEYPOINTS, refine_edge
+    from affordgen_ops.meshes.generators import generate
+
+    knife = generate("knife", 4003)
+    truth = np.asarray(knife.keypoints["blade_edge_mid"])
+    off = truth + np.array([-0.012, 0.006, 0.0])  # 12 mm toward the heel, 6 mm into the blade
+    placed, moved = refine_edge(knife.mesh, off, EDGE_KEYPOINTS["blade_edge_mid"])
+    assert np.linalg.norm(placed - truth) < 0.5 * np.linalg.norm(off - truth) and moved > 0.01
+    # on the surface, and its outermost point toward the edge there
+    assert trimesh.proximity.ProximityQuery(knife.mesh).signed_distance(placed[None])[0] > -1e-4
+    beside = truth + np.array([0.0, 0.0, 0.08])  # 8 cm above the blade: not this blade's edge
+    kept, none = refine_edge(knife.mesh, beside)
+    assert np.allclose(kept, beside) and none == 0.0
+    box = trimesh.creation.box((0.2, 0.04, 0.02))  # even thickness along its length: no blade
+    kept, none = refine_edge(box, np.array([0.0, -0.02, 0.0]))
+    assert np.allclose(kept, [0.0, -0.02, 0.0]) and none == 0.0
+
+
 def test_successful_retries_fold_into_the_mesh_parquet(tmp_path: Path) -> None:
     """A rescued mesh's retry reaches the episodes stage: rows renumbered after the mesh's own, records
     marked ``retry``, the failed retry left out, the schema and the yield's summary unchanged."""

@@ -110,6 +110,10 @@ class CorrespondenceConfig:
     #: enclosed by the loop near the estimate (``holes.refine_hole``), what a prong must pass through; its votes
     #: are the least sure of any keypoint (issue 17: confidence 0.08 on ``mug_c``).
     refine_holes: bool = True
+    #: A keypoint naming the middle of an edge (``edges.EDGE_KEYPOINTS``: ``blade_edge_mid``) ends at the middle
+    #: of the blade's cutting edge found on the mesh (``edges.refine_edge``): votes wander along a blade that
+    #: looks the same end to end (issue 17: 12 mm toward the heel on ``knife_generated_4003``).
+    refine_edges: bool = True
     seed: int = 0
 
     def rig(self) -> ViewRig:

@@ -14,6 +14,7 @@ import trimesh
 
 from affordgen_ops.correspondence.anchors import box_ends, fuse_with_anchors, match_source_anchors
 from affordgen_ops.correspondence.config import CorrespondenceConfig, backend_for, config_for
+from affordgen_ops.correspondence.edges import EDGE_KEYPOINTS, refine_edge
 from affordgen_ops.correspondence.features import FeatureBackend
 from affordgen_ops.correspondence.flips import candidate_flips, candidate_transform
 from affordgen_ops.correspondence.holes import HOLE_KEYPOINTS, refine_hole
@@ -114,6 +115,8 @@ def transfer_keypoints(
             estimate = fuse_with_anchors(anchors, extremes, votes, estimate, keypoint, flipped_view, target, config)
         if config.refine_holes and name in HOLE_KEYPOINTS:
             estimate, _ = refine_hole(target_mesh, estimate, HOLE_KEYPOINTS[name])
+        if config.refine_edges and name in EDGE_KEYPOINTS:
+            estimate, _ = refine_edge(target_mesh, estimate, EDGE_KEYPOINTS[name])
         raw = None if raw_from_canonical is None else transform_points(raw_from_canonical, estimate[None])[0]
         keypoints[name] = TransferredKeypoint(name=name, canonical=estimate, voted=voted, raw=raw,
                                               confidence=confidence, votes=votes, zoom_votes=zoom_votes)

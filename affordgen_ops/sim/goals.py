@@ -122,11 +122,14 @@ class FoodBlock:
     """A block of food (a loaf, a block of cheese), long axis x, on a cutting board raised on a stand.
 
     The stand lifts the food so that a hand holding a knife edge-down -- the fingers' closing axis,
-    along which the Panda's hand is 20 cm wide, then vertical -- stays clear of the table.
+    along which the Panda's hand is 20 cm wide, then vertical -- stays clear of the table. Its height is
+    set by the narrowest blade the knife generator makes (18 mm spine to edge, ``meshes.generators.knife``):
+    on a 6 cm stand, with the edge on the food, the wrist (``panda_link7``) came 9 mm above the table over a
+    34 mm blade and reached it over a 19 mm one, which then could not cut; 9 cm leaves about 3 cm.
     """
 
     half_size: tuple[float, float, float] = (0.07, 0.035, 0.022)  #: half extents of the food
-    stand_height: float = 0.06
+    stand_height: float = 0.09
     board_margin: float = 0.02
     category: str = "food_block"
 
