@@ -24,6 +24,15 @@ here (``bench/mesh_asset``, partitions ``bench_meshes``), so only Dagster's own 
 
 Peak memory is the largest resident set of the benchmark process plus its children (the gRPC code server),
 sampled every 0.1 s.
+
+``--postgres`` runs the same on a PostgreSQL instance instead (run, event and schedule storage in
+dagster-postgres, as ``deploy/dask/dagster.yaml`` has it): each count gets a database of its own on the
+server, created before and dropped after. Without a URL it is the one-machine deployment's server, which
+``scripts/dask_local.sh up 0`` starts (PostgreSQL and the Dask scheduler, no workers)::
+
+    scripts/dask_local.sh up 0
+    OMP_NUM_THREADS=1 nice .venv/bin/python benchmarks/partition_scale.py --counts 1000 10000 --postgres
+    scripts/dask_local.sh down
 """
 
 
@@ -50,6 +59,8 @@ JOB_NAME = "bench_mesh_job"
 START_ENV = "PARTITION_SCALE_START"
 CHUNK_ENV = "PARTITION_SCALE_CHUNK"
 RESULT_PREFIX = "partition_scale result: "  # the child's stdout also carries the code server's log lines
+#: The one-machine deployment's server (``scripts/dask_local.sh``: role ``dagster``, ``AFFORDGEN_PG_PORT``).
+DEPLOYMENT_PG_URL = f"postgresql+psycopg2://dagster@127.0.0.1:{os.environ.get('AFFORDGEN_PG_PORT', '55432')}/dagster"
 
 bench_partitions = dg.DynamicPartitionsDefinition(name=PARTITIONS_NAME)
 
@@ -300,6 +311,40 @@ COLUMNS = [
 ]
 
 
+@contextlib.contextmanager
+def instance_yaml(home: Path, postgres_url: str | None, name: str):
+    """Write ``home/dagster.yaml``: the default (SQLite) instance, or PostgreSQL in a database ``name`` of its
+    own on ``postgres_url``'s server, dropped when the block ends."""
+    if postgres_url is None:
+        (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+        yield
+        return
+    import psycopg2
+    from sqlalchemy.engine import make_url
+
+    server = make_url(postgres_url)
+    admin = server.set(drivername="postgresql").render_as_string(hide_password=False)
+
+    def run_sql(statement: str) -> None:
+        connection = psycopg2.connect(admin)
+        connection.autocommit = True  # CREATE / DROP DATABASE refuse to run in a transaction
+        try:
+            with connection.cursor() as cursor:
+                cursor.execute(statement)
+        finally:
+            connection.close()
+
+    run_sql(f'DROP DATABASE IF EXISTS "{name}"')
+    run_sql(f'CREATE DATABASE "{name}"')
+    url = server.set(database=name).render_as_string(hide_password=False)
+    (home / "dagster.yaml").write_text(f"storage:\n  postgres:\n    postgres_url: {json.dumps(url)}\n"
+                                       "telemetry:\n  enabled: false\n")
+    try:
+        yield
+    finally:
+        run_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
              "| " + " | ".join("---:" for _ in COLUMNS) + " |"]
@@ -316,6 +361,9 @@ def main() -> None:
     parser.add_argument("--materialized", type=float, default=0.1, help="share of partitions given a materialization")
     parser.add_argument("--materialized-max", type=int, default=1000, help="at most this many materializations")
     parser.add_argument("--repeat", type=int, default=3, help="requests per UI query (the median is printed)")
+    parser.add_argument("--postgres", nargs="?", const=DEPLOYMENT_PG_URL, metavar="URL",
+                        help="a PostgreSQL instance instead of SQLite, one database per count on this server "
+                             f"(default: {DEPLOYMENT_PG_URL}, scripts/dask_local.sh up 0)")
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)  # internal: measure one count, print JSON
     args = parser.parse_args()
 
@@ -327,8 +375,8 @@ def main() -> None:
     rows = []
     load = os.getloadavg()
     for count in args.counts:
-        with tempfile.TemporaryDirectory(prefix="partition_scale_") as home:
-            (Path(home) / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+        with tempfile.TemporaryDirectory(prefix="partition_scale_") as home, \
+                instance_yaml(Path(home), args.postgres, f"partition_scale_{count}"):
             env = {**os.environ, "DAGSTER_HOME": home}
             start = time.perf_counter()
             out = subprocess.run([sys.executable, __file__, "--one", str(count), "--chunk", str(args.chunk),
@@ -346,7 +394,8 @@ def main() -> None:
         return ", ".join(fmt.format(r[key]) for r in rows)
 
     print(f"load average before {load[0]:.2f}, after {os.getloadavg()[0]:.2f}; {os.cpu_count()} cores; "
-          f"dagster {dg.__version__}; SQLite instance; the tick's runs queued, not launched; "
+          f"dagster {dg.__version__}; {'PostgreSQL' if args.postgres else 'SQLite'} instance; "
+          "the tick's runs queued, not launched; "
           f"{listed('materialized', '{:,}')} partitions materialised beforehand "
           f"({listed('materialized_setup_s', '{:.1f}')} s of runless events); "
           f"the daemon's tick: {args.tick_runs} run requests; "

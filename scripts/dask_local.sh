@@ -2,6 +2,7 @@
 # A Dask + PostgreSQL deployment of AffordGen on this one machine (docs/deployment.md).
 #
 #   scripts/dask_local.sh up [WORKERS]   PostgreSQL, `dask scheduler` and WORKERS (2) `dask worker` processes
+#                                        (0: the database and scheduler only)
 #   scripts/dask_local.sh exec CMD...    CMD with the deployment's environment (e.g. .venv/bin/dagster ...)
 #   eval "$(scripts/dask_local.sh env)"  the same variables, for an interactive shell
 #   scripts/dask_local.sh status         what runs
@@ -105,7 +106,7 @@ PY
         start_bg "worker$i" "$BIN/dask" worker "$SCHEDULER" --name "worker$i" --nworkers 1 --nthreads 1 \
             --no-dashboard --local-directory "$STATE/dask/worker$i"
     done
-    "$BIN/python" - "$SCHEDULER" "$workers" <<'PY'
+    [ "$workers" -gt 0 ] && "$BIN/python" - "$SCHEDULER" "$workers" <<'PY'
 import sys
 from dask.distributed import Client
 with Client(sys.argv[1], timeout=60) as client:
