@@ -8,8 +8,10 @@ single-threaded process, with an empty collision cache, as ``affordgen generate`
 - ``before``: the earlier decomposition settings (``convex.LEGACY_DECOMPOSITION``: CoACD at resolution
   2000, 150 iterations, on the full mesh);
 - ``after``: the category's default now (``convex.default_decomposition``: for a mug and a handbag the
-  fast settings -- the mesh simplified to 1500 triangles, CoACD at resolution 500, 30 iterations --, for
-  the others still the earlier ones; ``AFFORDGEN_DECOMPOSITION=fast`` gives every category the fast ones);
+  fast settings -- the mesh simplified to 1500 triangles, CoACD at resolution 500, 30 iterations --, for a
+  teapot its own -- 1500 triangles, resolution 2000, 30 iterations (``convex.TEAPOT_DECOMPOSITION``) --,
+  for the others still the earlier ones; ``AFFORDGEN_DECOMPOSITION=fast`` gives every category the fast
+  ones); the table's "settings after" names them;
 - ``after, cached``: the same mesh bytes in another folder (another ``--out``), same collision cache:
   the decomposition is read, not made.
 
@@ -36,6 +38,10 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where it runs: the collision cache's variable is set first
+    from affordgen_ops.sim.convex import DecompositionConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -68,7 +74,7 @@ def measure(category: str, seed: int, mode: str, work: str, cache: str, storage:
     _, hulls = convex_parts(asset.mesh_path, config)
     mesh = asset.load_mesh()
     row = {"category": category, "task": TASKS[task].name, "mesh": asset.name, "mode": mode, "setup_s": setup,
-           "settings": "earlier" if config == LEGACY_DECOMPOSITION else "fast",
+           "settings": settings_name(config),
            "setup_cpu_s": cpu,
            "hulls": len(hulls), "faces": len(mesh.faces), "mesh_file": str(asset.mesh_path)}
     if "handle_hole" in asset.keypoints:
@@ -84,6 +90,18 @@ def measure(category: str, seed: int, mode: str, work: str, cache: str, storage:
     row["hull_volume_ratio"] = float(sum(h.volume for h in hulls) / max(mesh.volume, 1e-12)) if \
         mesh.is_volume else float(np.nan)
     return row
+
+
+def settings_name(config: DecompositionConfig) -> str:
+    """A decomposition's settings in a few words: "earlier", "fast", or triangles / resolution / iterations."""
+    from affordgen_ops.sim.convex import FAST_DECOMPOSITION, LEGACY_DECOMPOSITION
+
+    if config == LEGACY_DECOMPOSITION:
+        return "earlier"
+    if config == FAST_DECOMPOSITION:
+        return "fast"
+    faces = f"{config.simplify_faces} triangles" if config.simplify_faces else "all triangles"
+    return f"{faces}, resolution {config.resolution}, {config.mcts_iterations} iterations"
 
 
 def table(rows: list[dict]) -> str:

@@ -18,6 +18,7 @@ from affordgen_ops.sim.convex import (
     DEFAULT_DECOMPOSITION,
     FAST_DECOMPOSITION,
     LEGACY_DECOMPOSITION,
+    TEAPOT_DECOMPOSITION,
     DecompositionConfig,
     cache_path,
     content_cache_path,
@@ -99,19 +100,24 @@ def test_concurrent_processes_decompose_a_mesh_once(tmp_path: Path, collision_ca
     assert a == b
 
 
-def test_the_fast_settings_accept_the_shipped_decompositions(tmp_path: Path):
-    """A bundled mesh's shipped hulls (the earlier settings) serve the fast settings: no CoACD run."""
+@pytest.mark.parametrize("category", ["mug", "teapot"])
+def test_the_category_defaults_accept_the_shipped_decompositions(tmp_path: Path, category: str, monkeypatch):
+    """A bundled mesh's shipped hulls (the earlier settings) serve its category's default (the fast settings,
+    the teapot's own): no CoACD run."""
     from affordgen_ops.canonical_store import canonicalise_entry
     from affordgen_ops.meshes.catalog import list_meshes
 
-    if not (REPO / "data" / "collision" / "mug" / "mug_000.coacd.ply").exists():
+    key = f"{category}_000"
+    if not (REPO / "data" / "collision" / category / f"{key}.coacd.ply").exists():
         pytest.skip("no shipped decompositions in this checkout")
-    entry = next(e for e in list_meshes(REPO / "data" / "meshes", "mug") if e.key == "mug_000")
+    monkeypatch.delenv("AFFORDGEN_DECOMPOSITION", raising=False)
+    entry = next(e for e in list_meshes(REPO / "data" / "meshes", category) if e.key == key)
     mesh_path = canonicalise_entry(entry, tmp_path / "canonical").mesh_path  # as the pipeline writes it
     t0 = time.perf_counter()
-    path, hulls = convex_parts(mesh_path, FAST_DECOMPOSITION)
+    path, hulls = convex_parts(mesh_path, default_decomposition(category))
     assert time.perf_counter() - t0 < 5.0 and len(hulls) > 3
-    assert b"resolution=2000" in path.read_bytes()[:600]  # the shipped file's header, copied
+    head = path.read_bytes()[:600]  # the shipped file's header, copied: the earlier settings
+    assert b"mcts_iterations=150" in head and b"resolution=2000" in head and b"simplify_faces" not in head
 
 
 def test_settings_without_simplification_keep_the_old_header():
@@ -123,21 +129,25 @@ def test_settings_without_simplification_keep_the_old_header():
     assert DEFAULT_DECOMPOSITION == LEGACY_DECOMPOSITION  # convex_parts' own default is unchanged
     assert FAST_DECOMPOSITION.simplify_faces == 1500
     assert FAST_DECOMPOSITION.accepted() == (FAST_DECOMPOSITION, LEGACY_DECOMPOSITION)
+    assert TEAPOT_DECOMPOSITION.accepted() == (TEAPOT_DECOMPOSITION, LEGACY_DECOMPOSITION)
     assert FAST.accepted() == (FAST,)
 
 
 def test_each_category_gets_its_default(monkeypatch):
-    """The fast settings where they kept the yield (mug, handbag); the earlier ones elsewhere; the variable
-    overrides both ways."""
+    """The fast settings where they kept the yield (mug, handbag); the teapot its own; the earlier ones
+    elsewhere; the variable overrides both ways."""
     from affordgen_ops.sim.assets import ObjectAsset
 
     monkeypatch.delenv("AFFORDGEN_DECOMPOSITION", raising=False)
     assert default_decomposition("mug") == default_decomposition("handbag") == FAST_DECOMPOSITION
-    assert default_decomposition("teapot") == default_decomposition("knife") == LEGACY_DECOMPOSITION
+    assert default_decomposition("teapot") == TEAPOT_DECOMPOSITION
+    assert TEAPOT_DECOMPOSITION.simplify_faces == 1500 and TEAPOT_DECOMPOSITION.mcts_iterations == 30
+    assert default_decomposition("knife") == default_decomposition("shoe") == LEGACY_DECOMPOSITION
+    assert ObjectAsset("teapot", Path("t.obj"), {}).decomposition == TEAPOT_DECOMPOSITION
     assert ObjectAsset("mug", Path("m.obj"), {}).decomposition == FAST_DECOMPOSITION
     assert ObjectAsset("mug", Path("m.obj"), {}, decomposition=FAST).decomposition == FAST
     monkeypatch.setenv("AFFORDGEN_DECOMPOSITION", "legacy")
-    assert default_decomposition("mug") == LEGACY_DECOMPOSITION
+    assert default_decomposition("mug") == default_decomposition("teapot") == LEGACY_DECOMPOSITION
     monkeypatch.setenv("AFFORDGEN_DECOMPOSITION", "fast")
     assert default_decomposition("teapot") == FAST_DECOMPOSITION
 

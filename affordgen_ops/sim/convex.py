@@ -27,11 +27,28 @@ resolution and search: a 5,500-triangle generated mug took 19-26 s of CPU at the
 simplifies the mesh to 1500 triangles (open3d's quadric decimation), then runs CoACD at resolution 500
 with 30 iterations: 4-6 s of CPU for the same mugs, the handle's hole within about 0.5 mm of the earlier
 hulls' clearance (``benchmarks/mesh_setup_cost.py``). It is the default of the categories where it kept
-the task's yield (``FAST_CATEGORIES``: mug, handbag; ``default_decomposition``); a teapot's pour lost
-yield with it, so the other categories keep the earlier settings. 800 triangles was as fast but narrowed
-one small mug hole by 1 mm, and that mug then failed to hang twice more. ``AFFORDGEN_DECOMPOSITION=legacy``
-(or ``=fast``) gives every category the earlier (or the fast) settings, to measure before and after,
-e.g. with ``benchmarks/generation_yield.py``.
+the task's yield (``FAST_CATEGORIES``: mug, handbag; ``default_decomposition``); the categories not
+measured yet keep the earlier settings. 800 triangles was as fast but narrowed one small mug hole by 1 mm,
+and that mug then failed to hang twice more. ``AFFORDGEN_DECOMPOSITION=legacy`` (or ``=fast``) gives every
+category the earlier (or the fast) settings, to measure before and after, e.g. with
+``benchmarks/generation_yield.py``.
+
+A teapot has its own (``TEAPOT_DECOMPOSITION``, in ``CATEGORY_DECOMPOSITIONS``): 1500 triangles and 30
+iterations as the fast settings, CoACD's resolution left at 2000. The iterations set CoACD's time (a
+6,800-triangle generated teapot: 20 s of CPU at 150, 5-6 s at 30, at resolution 500 or 2000 alike), so a
+new generated teapot is set up in 6.1-7.6 s of CPU instead of 20.8-22.4 (four of range A's meshes,
+``benchmarks/mesh_setup_cost.py``; 12-15 s of wall time on a machine loaded twice over). A teapot's hulls
+matter for the grip only: the pour's spheres meet nothing but the cup and leave from the spout end found
+on the mesh (``sim.vessel``), so the spout's channel and the filled body play no part. The fast settings'
+loss (23 -> 18/30 pours, measured before ``trajectories.regrasp``) was the teapot pivoting about the
+fingers as it was lifted (60-100 degrees in the hand, still grasped, the spout 11-20 cm off the cup).
+Regrasp now retries such a grasp 1 cm along the handle; on the yield benchmark's range A (8 meshes x 5
+poses, transferred and true points) the earlier, fast and teapot settings pour 70, 71 and 70/80, the first
+grasp held in 67, 63 and 67/80 (a failed first grasp costs one more simulated run). The pinch is marginal
+under any hulls (the earlier ones lost 3 first grasps the fast ones held), so these few grasps are
+small-sample differences, not a measured mechanism; the teapot's settings are the fast ones' speed with
+no fewer pours or held first grasps than the earlier ones on A, and on the held-out ranges B and C (66/80
+pours, 59/80 first grasps; the earlier settings 65 and 57) and the real teapot (5/5 either way).
 """
 
 from __future__ import annotations
@@ -89,9 +106,10 @@ class DecompositionConfig:
         return f"affordgen-coacd mesh_sha256={mesh_hash}, {text}"
 
     def accepted(self) -> tuple[DecompositionConfig, ...]:
-        """The settings whose hulls stand for this one's: itself, and for the fast settings the earlier,
-        finer ones too (what ``data/collision`` ships), so that a bundled mesh never runs CoACD again."""
-        return (self, LEGACY_DECOMPOSITION) if self == _FAST_DEFAULT else (self,)
+        """The settings whose hulls stand for this one's: itself, and for a category's coarser default (the
+        fast settings, the teapot's) the earlier, finer ones too (what ``data/collision`` ships), so that a
+        bundled mesh never runs CoACD again."""
+        return (self, LEGACY_DECOMPOSITION) if self in _ACCEPTS_LEGACY else (self,)
 
 
 #: The earlier settings (the shipped decompositions' header), and still the default of ``convex_parts``
@@ -99,26 +117,33 @@ class DecompositionConfig:
 LEGACY_DECOMPOSITION = DecompositionConfig()
 #: Simplified to 1500 triangles, then CoACD at resolution 500 with 30 iterations.
 FAST_DECOMPOSITION = DecompositionConfig(resolution=500, mcts_iterations=30, simplify_faces=1500)
-_FAST_DEFAULT = FAST_DECOMPOSITION
+#: A teapot's: simplified to 1500 triangles and 30 iterations as the fast settings, CoACD's sampling at the
+#: earlier resolution 2000 (the same CPU time: the iterations set it): the pour's first grasps held as
+#: often as with the earlier hulls (module docstring).
+TEAPOT_DECOMPOSITION = DecompositionConfig(resolution=2000, mcts_iterations=30, simplify_faces=1500)
 DEFAULT_DECOMPOSITION = LEGACY_DECOMPOSITION
 #: The categories whose simulated objects get ``FAST_DECOMPOSITION`` by default: those where it kept the
 #: task's yield (mug-hang 58/60 either way, handbag-hang 55 -> 53/60 on the yield benchmark's meshes).
-#: A teapot's pour lost yield with it (23 -> 18/30: the grip on the handle's hulls), so the teapot, and the
-#: categories not measured yet (knife, saw, shoe: a knife's CoACD takes 1-2 s anyway), keep the earlier.
+#: The categories not measured yet (knife, saw, shoe: a knife's CoACD takes 1-2 s anyway) keep the earlier.
 FAST_CATEGORIES = frozenset({"mug", "handbag"})
+#: Categories with settings of their own, measured on their task (the teapot: ``TEAPOT_DECOMPOSITION``).
+CATEGORY_DECOMPOSITIONS = {"teapot": TEAPOT_DECOMPOSITION}
+#: The defaults coarser than the earlier settings: they take the shipped (earlier) hulls of a bundled mesh.
+_ACCEPTS_LEGACY = frozenset({FAST_DECOMPOSITION, *CATEGORY_DECOMPOSITIONS.values()})
 
 
 def default_decomposition(category: str) -> DecompositionConfig:
     """The decomposition settings a simulated object of ``category`` gets unless it names its own.
 
     ``AFFORDGEN_DECOMPOSITION=legacy`` gives every category the earlier settings, ``=fast`` every category
-    the fast ones (to measure before and after); otherwise ``FAST_CATEGORIES`` decide."""
+    the fast ones (to measure before and after); otherwise ``FAST_CATEGORIES`` and
+    ``CATEGORY_DECOMPOSITIONS`` decide."""
     mode = os.environ.get(DECOMPOSITION_ENV, "").lower()
     if mode == "legacy":
         return LEGACY_DECOMPOSITION
     if mode == "fast" or category in FAST_CATEGORIES:
         return FAST_DECOMPOSITION
-    return LEGACY_DECOMPOSITION
+    return CATEGORY_DECOMPOSITIONS.get(category, LEGACY_DECOMPOSITION)
 
 
 def collision_cache_dir() -> Path:
@@ -306,6 +331,7 @@ def _hulls_ply(hulls: list[trimesh.Trimesh], header: str) -> bytes:
     return b"\n".join([first, second, f"comment {header}".encode(), rest])
 
 
-__all__ = ["DEFAULT_DECOMPOSITION", "FAST_CATEGORIES", "FAST_DECOMPOSITION", "LEGACY_DECOMPOSITION",
-           "DecompositionConfig", "cache_path", "collision_cache_dir", "content_cache_path", "convex_parts",
-           "decompose", "decomposition_ply", "default_decomposition", "simplified"]
+__all__ = ["CATEGORY_DECOMPOSITIONS", "DEFAULT_DECOMPOSITION", "FAST_CATEGORIES", "FAST_DECOMPOSITION",
+           "LEGACY_DECOMPOSITION", "TEAPOT_DECOMPOSITION", "DecompositionConfig", "cache_path", "collision_cache_dir",
+           "content_cache_path", "convex_parts", "decompose", "decomposition_ply", "default_decomposition",
+           "simplified"]
