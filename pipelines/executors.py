@@ -16,8 +16,12 @@ worker whose environment picks another default still accepts the run config of a
 Why not ``dagster_dask.dask_executor`` as it is: it names each Dask task ``<job>.<step>``, and Dask treats
 a key as the identity of a result, so two runs of one job at the same time (a backfill) on one cluster
 would share one task; and it passes the run's record as a task argument, which Dask walks into and which
-fails for a run that carries a partition subset (every backfill run). Here the key holds the run id, the
-step travels in Dagster's own serialisation (as the multiprocess executor sends it), a failed
+fails for a run that carries a partition subset (every backfill run). Here the key holds the run id behind
+one shared prefix (``STEP_KEY_PREFIX``: Dask groups tasks by the part of the key before its first dash, so
+every step of every run is one group whose durations the scheduler learns, and it balances them across
+workers; a key starting with the run id made each run a group of its own, whose tasks went to workers
+eagerly and stayed there while another worker idled: 1.39x from 1 to 2 workers), the step travels in
+Dagster's own serialisation (as the multiprocess executor sends it), a failed
 upstream step skips its downstream steps instead of running them without inputs, a task that Dask gives
 up on (``KilledWorker``) fails its step with one line, and ``retries`` lets a step's ``RetryPolicy`` run
 again on the worker. A worker that dies in a step is Dask's to handle: the scheduler runs the task again
@@ -64,6 +68,8 @@ __all__ = [
 
 #: The modes of ``affordgen_executor`` (the keys under ``execution: config:``).
 EXECUTOR_MODES = ("multiprocess", "in_process", "dask")
+#: The start of every step's Dask key (``<prefix>-<run id>.<step key>``): one task group for all of them.
+STEP_KEY_PREFIX = "affordgen_step"
 #: Where ``dask scheduler`` listens by default.
 DEFAULT_DASK_SCHEDULER = "tcp://127.0.0.1:8786"
 #: An op tag (JSON) naming the Dask worker resources a step needs, e.g. ``{"GPU": 1}`` for workers started
@@ -199,7 +205,7 @@ class DaskStepExecutor(dg.Executor):
                     )
                     futures[step.key] = client.submit(
                         run_step_on_worker, upstream, serialize_value(args),
-                        key=f"{run.run_id}.{step.key}",  # unique per run: see the module docstring
+                        key=f"{STEP_KEY_PREFIX}-{run.run_id}.{step.key}",  # see the module docstring
                         resources=_dask_resources(step.tags),
                         pure=False,
                     )
