@@ -164,6 +164,30 @@ def read_marker(url: str) -> dict[str, Any] | None:
     return manifest
 
 
+def published_children(url: str) -> list[str]:
+    """The names of the published folders directly under ``url`` (those with a completion marker), in name
+    order; none when nothing is there."""
+    fs, path = _remote(url)
+    try:
+        entries = fs.ls(path, detail=True)
+    except FileNotFoundError:
+        return []
+    names = sorted({e["name"].rstrip("/").rsplit("/", 1)[-1] for e in entries if e.get("type") == "directory"})
+    return [n for n in names if read_marker(join_location(url, n)) is not None]
+
+
+def remove_published(url: str) -> None:
+    """Remove the folder at ``url``, every completion marker in it first, so that no reader accepts a
+    half-removed folder."""
+    fs, path = _remote(url)
+    base = path.rstrip("/")
+    if not fs.exists(base):
+        return
+    for marker in sorted((m for m in fs.find(base) if m.endswith("/" + COMPLETE_MARKER)), key=len):
+        fs.rm_file(marker)  # every folder inside stops being published before any of its files goes
+    fs.rm(base, recursive=True)
+
+
 def _replace_directory(source: Path, target: Path) -> None:
     """Copy the finished folder ``source`` onto ``target`` through ``atomic_directory`` (one rename at the end)."""
     with atomic_directory(target) as tmp:

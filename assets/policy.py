@@ -79,7 +79,7 @@ class CheckpointMirror:
     def restore(self) -> str | None:
         """Copy the newest published checkpoint into ``local_dir`` (where training looks); its name, if any."""
         from affordgen_ops.policy.checkpoint import STEP_PREFIX
-        from assets.resources import published_children
+        from affordgen_ops.storage import published_children
 
         for name in reversed([n for n in published_children(self.location) if n.startswith(STEP_PREFIX)]):
             fetched = self.storage.fetch(join_location(self.location, name))
@@ -92,7 +92,7 @@ class CheckpointMirror:
 
     def publish(self, folder: Path) -> None:
         """Publish the checkpoint just written, then remove the published ones before it."""
-        from assets.resources import published_children
+        from affordgen_ops.storage import published_children
 
         self.storage.publish(folder, join_location(self.location, folder.name))
         for name in published_children(self.location):

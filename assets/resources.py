@@ -20,13 +20,13 @@ from affordgen_ops.conventions import BUNDLED_MESH_LIBRARY, stage_dir
 from affordgen_ops.errors import AffordGenError
 from affordgen_ops.meshes.catalog import MeshEntry, resolve_key
 from affordgen_ops.storage import (
-    COMPLETE_MARKER,
     atomic_directory,
     fetch_directory,
     join_location,
     local_root,
     publish_directory,
-    read_marker,
+    published_children,
+    remove_published,
 )
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -37,20 +37,6 @@ def default_cache() -> Path:
     project's cache folder (``$AFFORDGEN_CACHE`` or ``<repo>/.cache/affordgen``, as the features' and hulls')."""
     root = os.environ.get("AFFORDGEN_CACHE")
     return (Path(root) if root else PROJECT_ROOT / ".cache" / "affordgen") / "storage"
-
-
-def published_children(location: str) -> list[str]:
-    """The names of the published folders directly under the URL ``location`` (those with a completion
-    marker), in name order; none when nothing is there."""
-    from upath import UPath
-
-    path = UPath(location)
-    try:
-        entries = path.fs.ls(path.path, detail=True)
-    except FileNotFoundError:
-        return []
-    names = sorted({e["name"].rstrip("/").rsplit("/", 1)[-1] for e in entries if e.get("type") == "directory"})
-    return [n for n in names if read_marker(join_location(location, n)) is not None]
 
 
 class MeshLibrary(dg.ConfigurableResource):
@@ -157,15 +143,7 @@ class StorageRoot(dg.ConfigurableResource):
         if local is not None:
             shutil.rmtree(local, ignore_errors=True)
             return
-        from upath import UPath
-
-        path = UPath(location)
-        fs, base = path.fs, path.path.rstrip("/")
-        if not fs.exists(base):
-            return
-        for marker in sorted((m for m in fs.find(base) if m.endswith("/" + COMPLETE_MARKER)), key=len):
-            fs.rm_file(marker)  # every folder inside stops being published before any of its files goes
-        fs.rm(base, recursive=True)
+        remove_published(location)
 
     @contextlib.contextmanager
     def scratch(self) -> Iterator[Path]:

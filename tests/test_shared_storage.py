@@ -402,8 +402,8 @@ def test_a_policy_resumed_on_another_machine_starts_from_the_published_checkpoin
     from affordgen_ops.policy.dataset import load_store
     from affordgen_ops.policy.synthetic import write_synthetic_store
     from affordgen_ops.policy.train import prepare_config, train_policy
+    from affordgen_ops.storage import published_children
     from assets.policy import CheckpointMirror, PolicyTrainingConfig, build_policy
-    from assets.resources import published_children
 
     recipe, settings = "affordgen_4x5", {"steps": 6, "batch_size": 8, "device": "cpu", "checkpoint_every": 2}
     (tmp_path / "home").mkdir()
