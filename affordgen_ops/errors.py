@@ -16,3 +16,7 @@ class MeshInputError(AffordGenError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path.name}: {problem}")
+
+    def __reduce__(self):
+        """Rebuilt from its own arguments, so that it crosses process boundaries (a worker pool, Dask)."""
+        return type(self), (self.path, self.problem)

@@ -95,3 +95,12 @@ def test_bad_sidecars_are_one_clear_line(tmp_path: Path, text: str, problem: str
     with pytest.raises(MeshInputError) as info:
         read_sidecar(path)
     assert problem in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_mesh_error_crosses_process_boundaries():
+    """A worker pool or a Dask worker sends it back pickled: it must arrive whole, not break the pool."""
+    import pickle
+
+    error = pickle.loads(pickle.dumps(MeshInputError(Path("library/mug.obj"), "no triangles to decompose")))
+    assert isinstance(error, MeshInputError) and error.path == Path("library/mug.obj")
+    assert str(error) == "mug.obj: no triangles to decompose"
