@@ -9,7 +9,8 @@ single-threaded process, with an empty collision cache, as ``affordgen generate`
   2000, 150 iterations, on the full mesh);
 - ``after``: the category's default now (``convex.default_decomposition``: for a mug and a handbag the
   fast settings -- the mesh simplified to 1500 triangles, CoACD at resolution 500, 30 iterations --, for a
-  teapot its own -- 1500 triangles, resolution 2000, 30 iterations (``convex.TEAPOT_DECOMPOSITION``) --,
+  teapot its own -- 1500 triangles, resolution 2000, 30 iterations, a mesh of a few parts decomposed part by
+  part (``convex.TEAPOT_DECOMPOSITION``) --,
   for the others still the earlier ones; ``AFFORDGEN_DECOMPOSITION=fast`` gives every category the fast
   ones); the table's "settings after" names them;
 - ``after, cached``: the same mesh bytes in another folder (another ``--out``), same collision cache:
@@ -23,7 +24,12 @@ alike. The hole check measures, for a mug's handle and a bag's loop, the
 free distance from the ``handle_hole`` keypoint to the nearest hull against the mesh's own (a hole a
 hull fills reads as "filled").
 
+``--real`` measures the category's real meshes (``data/real_meshes``, canonicalised into the fresh folder
+as ``affordgen generate`` does, the yield benchmark's ``REAL_MESHES``) instead of generated ones: objects
+nobody here made, open and in several pieces, as a user's library is.
+
     OMP_NUM_THREADS=1 nice .venv/bin/python benchmarks/mesh_setup_cost.py --meshes 2 --jobs 2
+    OMP_NUM_THREADS=1 nice .venv/bin/python benchmarks/mesh_setup_cost.py --real --categories teapot mug --jobs 2
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -49,10 +56,12 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 TASK_OF = {"mug": "mug-hang", "handbag": "handbag-hang", "teapot": "teapot-pour", "knife": "knife-cut"}
 MESH_SEED0 = 1000
+REAL_DIR = Path(__file__).resolve().parents[1] / "data" / "real_meshes"
 
 
-def measure(category: str, seed: int, mode: str, work: str, cache: str, storage: str) -> dict:
-    """In a fresh process: set a new mesh of ``category`` (generator ``seed``) up for its task."""
+def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, storage: str) -> dict:
+    """In a fresh process: set a new mesh of ``category`` up for its task: the generator's at seed ``mesh``,
+    or the real mesh named ``mesh`` (``data/real_meshes/<mesh>.obj``, canonicalised into ``work`` first)."""
     os.environ["AFFORDGEN_COLLISION_CACHE"] = cache  # before the library is imported
     import numpy as np
     import torch
@@ -61,12 +70,23 @@ def measure(category: str, seed: int, mode: str, work: str, cache: str, storage:
     from affordgen_ops.conventions import TASKS
     from affordgen_ops.sim.assets import generated_asset
     from affordgen_ops.sim.convex import LEGACY_DECOMPOSITION, convex_parts, default_decomposition
-    from affordgen_ops.trajectories.generate import GenerationSession, demos_of
+    from affordgen_ops.trajectories.generate import GenerationSession, demos_of, target_asset
+    from affordgen_ops.trajectories.targets import canonical_target, transferred_keypoints
 
     torch.set_num_threads(1)
     task = TASK_OF[category]
     config = LEGACY_DECOMPOSITION if mode == "before" else default_decomposition(category)
-    asset = generated_asset(category, seed, Path(work), config)
+    if isinstance(mesh, str):  # a real mesh: canonicalised, its points transferred, as ``affordgen generate`` does
+        folder = Path(work) / category / f"real_{mesh}"
+        mesh_path = folder / "mesh.obj"
+        if not mesh_path.exists():
+            canonical_target(REAL_DIR / f"{mesh}.obj", category, folder)
+        source = Path(storage) / "source_demos" / task
+        points = transferred_keypoints(task, source, trimesh.load(mesh_path, force="mesh", process=False))
+        keypoints = {k: np.asarray(v["canonical"], dtype=float) for k, v in points.items()}
+        asset = replace(target_asset(TASKS[task], mesh_path, keypoints, f"real_{mesh}"), decomposition=config)
+    else:
+        asset = generated_asset(category, mesh, Path(work), config)
     with GenerationSession(task, demos_of(Path(storage) / "source_demos" / task)) as session:
         t0, c0 = time.perf_counter(), time.process_time()
         session.use(asset)
@@ -101,7 +121,8 @@ def settings_name(config: DecompositionConfig) -> str:
     if config == FAST_DECOMPOSITION:
         return "fast"
     faces = f"{config.simplify_faces} triangles" if config.simplify_faces else "all triangles"
-    return f"{faces}, resolution {config.resolution}, {config.mcts_iterations} iterations"
+    parts = ", parts apart" if config.split_parts else ""
+    return f"{faces}, resolution {config.resolution}, {config.mcts_iterations} iterations{parts}"
 
 
 def table(rows: list[dict]) -> str:
@@ -138,6 +159,8 @@ def main() -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--storage", type=Path, default=Path("storage/benchmarks/generation"),
                         help="where the tasks' sources are (prepared when missing)")
+    parser.add_argument("--real", action="store_true",
+                        help="the categories' real meshes (data/real_meshes) instead of generated ones")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--report", type=Path, help="print the table of a saved --json file and exit")
     args = parser.parse_args()
@@ -147,11 +170,15 @@ def main() -> int:
 
     from affordgen_ops.meshes.generators import GeneratorError, generate
     from affordgen_ops.trajectories.targets import ensure_task_source
+    from benchmarks.generation_yield import REAL_MESHES
 
     for category in args.categories:
         ensure_task_source(TASK_OF[category], args.storage / "source_demos" / TASK_OF[category])
-    seeds = {}
+    seeds: dict[str, list[int | str]] = {}
     for category in args.categories:  # the yield benchmark's meshes: seeds the generator refuses are skipped
+        if args.real:
+            seeds[category] = list(REAL_MESHES.get(TASK_OF[category], ()))
+            continue
         chosen, seed = [], MESH_SEED0
         while len(chosen) < args.mesh_offset + args.meshes and seed < MESH_SEED0 + 100:
             try:
@@ -175,11 +202,12 @@ def main() -> int:
                 rows.extend(done)
                 # the same mesh bytes in another output folder, the collision cache kept: no CoACD run
                 after = next(r for r in done if r["mode"] == "after")
-                other = unit / "another_out" / category / f"generated_{seed:03d}"
-                other.mkdir(parents=True)
                 source = Path(after["mesh_file"])
+                other = unit / "another_out" / category / source.parent.name
+                other.mkdir(parents=True)
                 for name in ("mesh.obj", "keypoints.json"):
-                    shutil.copyfile(source.with_name(name), other / name)
+                    if source.with_name(name).exists():
+                        shutil.copyfile(source.with_name(name), other / name)
                 cached = pool.submit(measure, category, seed, "cached", str(unit / "another_out"),
                                      str(unit / "cache_after"), str(args.storage)).result()
                 rows.append(cached)

@@ -49,6 +49,18 @@ under any hulls (the earlier ones lost 3 first grasps the fast ones held), so th
 small-sample differences, not a measured mechanism; the teapot's settings are the fast ones' speed with
 no fewer pours or held first grasps than the earlier ones on A, and on the held-out ranges B and C (66/80
 pours, 59/80 first grasps; the earlier settings 65 and 57) and the real teapot (5/5 either way).
+
+A mesh in a few separate parts (``split_parts``, the teapot's setting). The real Utah teapot is four open
+parts (body, lid, spout, handle; 6,320 triangles): CoACD on the whole took 43-53 s of CPU at any of the
+settings above, most of it cutting the open body's thin shell. ``decompose`` takes such a mesh part by
+part: a part within the concavity threshold of its convex hull both ways (``nearly_convex``; a boundary
+loop -- the body's mouth under the lid -- counts as closed, as the hull closes it) is that one hull, the
+others go through CoACD alone at the threshold the whole mesh's run would have held them to. The body
+becomes one hull, the lid, spout and handle 13 hulls, in 3-4 s. Filling an open vessel's mouth is right for
+a teapot, whose body the pour never enters, and wrong for a mug, whose cavity holds the poured spheres of
+mug-pour: so the split is the teapot's setting only. Generated meshes are one part each (the generators'
+solids are unions) and decompose exactly as before; a mesh of more than ``MAX_SEPARATE_PARTS`` pieces
+(the real mugs and knives: 84-313 fragments) is triangle soup and is decomposed whole.
 """
 
 from __future__ import annotations
@@ -69,6 +81,13 @@ from affordgen_ops.errors import MeshInputError
 from affordgen_ops.storage import sha256_file, write_bytes_atomic
 
 CACHE_SUFFIX = ".coacd.ply"
+#: ``DecompositionConfig`` fields left out of the header while off (they came after the shipped files)
+_NAMED_WHEN_ON = ("simplify_faces", "split_parts")
+#: ``split_parts`` decomposes a mesh of at most this many separate parts part by part; a mesh in more
+#: pieces is triangle soup (a scanned or exported real mesh), decomposed whole as before
+MAX_SEPARATE_PARTS = 16
+#: points sampled on a part's convex hull to measure how far it strays from the part (``nearly_convex``)
+HULL_SAMPLES = 4000
 _HULL_ID = "hull"  # PLY face property naming the hull a triangle belongs to
 
 log = logging.getLogger(__name__)
@@ -97,11 +116,13 @@ class DecompositionConfig:
     seed: int = 0
     #: simplify the mesh to this many triangles before CoACD (quadric decimation; 0: the mesh as it is)
     simplify_faces: int = 0
+    #: a mesh of a few separate parts (``MAX_SEPARATE_PARTS``) is decomposed part by part (``decompose``)
+    split_parts: bool = False
 
     def header(self, mesh_hash: str) -> str:
-        """The cache files' header line. ``simplify_faces`` is named only when on, so that settings
-        without it keep the header (and the shipped files) of before it existed."""
-        params = {k: v for k, v in asdict(self).items() if not (k == "simplify_faces" and v == 0)}
+        """The cache files' header line. ``simplify_faces`` and ``split_parts`` are named only when on, so
+        that settings without them keep the header (and the shipped files) of before they existed."""
+        params = {k: v for k, v in asdict(self).items() if not (k in _NAMED_WHEN_ON and not v)}
         text = ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
         return f"affordgen-coacd mesh_sha256={mesh_hash}, {text}"
 
@@ -120,7 +141,7 @@ FAST_DECOMPOSITION = DecompositionConfig(resolution=500, mcts_iterations=30, sim
 #: A teapot's: simplified to 1500 triangles and 30 iterations as the fast settings, CoACD's sampling at the
 #: earlier resolution 2000 (the same CPU time: the iterations set it): the pour's first grasps held as
 #: often as with the earlier hulls (module docstring).
-TEAPOT_DECOMPOSITION = DecompositionConfig(resolution=2000, mcts_iterations=30, simplify_faces=1500)
+TEAPOT_DECOMPOSITION = DecompositionConfig(resolution=2000, mcts_iterations=30, simplify_faces=1500, split_parts=True)
 DEFAULT_DECOMPOSITION = LEGACY_DECOMPOSITION
 #: The categories whose simulated objects get ``FAST_DECOMPOSITION`` by default: those where it kept the
 #: task's yield (mug-hang 58/60 either way, handbag-hang 55 -> 53/60 on the yield benchmark's meshes).
@@ -222,15 +243,93 @@ def simplified(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
 
 
 def decompose(mesh: trimesh.Trimesh, config: DecompositionConfig = DEFAULT_DECOMPOSITION) -> list[trimesh.Trimesh]:
-    """Run CoACD on ``mesh`` (simplified first, ``config.simplify_faces``); return its convex parts (each a
-    closed convex hull)."""
+    """The convex parts of ``mesh`` (each a closed convex hull): CoACD on the mesh simplified first
+    (``config.simplify_faces``).
+
+    With ``config.split_parts``, a mesh made of a few separate parts (``separate_parts``) is decomposed
+    part by part: a part whose surface lies within CoACD's concavity threshold of its own convex hull
+    (``nearly_convex``) is that hull, with no CoACD run; the others go through CoACD alone, at the
+    threshold the whole mesh's run would hold them to (``threshold`` is relative to the mesh's size, so it
+    is scaled by the mesh's diagonal over the part's). The Utah teapot's body, lid, spout and handle: its
+    body one hull, the three others CoACD's, in a twelfth of the CPU time of one CoACD run on the whole.
+    """
+    parts = separate_parts(mesh) if config.split_parts else [mesh]
+    if len(parts) == 1:
+        return _coacd(simplified(mesh, config.simplify_faces), config, config.threshold)
+    size = _diagonal(mesh)
+    hulls: list[trimesh.Trimesh] = []
+    for part in parts:
+        if nearly_convex(part, config.threshold):
+            hulls.append(part.convex_hull)
+        else:
+            threshold = min(1.0, config.threshold * size / max(_diagonal(part), 1e-12))
+            hulls.extend(_coacd(simplified(part, config.simplify_faces), config, threshold))
+    return [h for h in hulls if h.volume > 1e-12]
+
+
+def separate_parts(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """``mesh``'s connected parts (of at least 4 triangles) when it has 2 to ``MAX_SEPARATE_PARTS`` of
+    them; otherwise ``[mesh]``."""
+    parts = [p for p in mesh.split(only_watertight=False) if len(p.faces) >= 4]
+    return parts if 1 < len(parts) <= MAX_SEPARATE_PARTS else [mesh]
+
+
+def nearly_convex(part: trimesh.Trimesh, threshold: float) -> bool:
+    """Whether ``part`` and its convex hull are within ``threshold`` of the part's bounding-box diagonal of
+    each other, both ways (a symmetric Hausdorff distance over samples): its hull then fills nothing CoACD
+    would keep. The part's openings (boundary loops, as a teapot body's mouth under its lid) count as
+    closed, capped the way its hull caps them; a through-hole, a hollow or a bend does not pass: a ring's
+    hull covers its hole far from any surface, a C-shaped handle's the space inside it.
+    """
+    hull = part.convex_hull
+    if hull.volume <= 1e-12:
+        return False
+    limit = threshold * _diagonal(part)
+    on_part = np.vstack([part.vertices, part.triangles_center])
+    if float(_distances(hull.vertices, hull.faces, on_part).max()) > limit:
+        return False
+    samples, _ = trimesh.sample.sample_surface_even(hull, HULL_SAMPLES, seed=0)
+    vertices, faces = _capped(part)
+    return float(_distances(vertices, faces, np.vstack([samples, hull.vertices])).max()) <= limit
+
+
+def _capped(part: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """``part``'s vertices and faces with a fan of triangles over each boundary loop (its centroid the apex)."""
+    edges = part.edges_sorted
+    boundary = edges[trimesh.grouping.group_rows(edges, require_count=1)]
+    if len(boundary) == 0:
+        return np.asarray(part.vertices), np.asarray(part.faces)
+    vertices, faces = [np.asarray(part.vertices)], [np.asarray(part.faces)]
+    apex = len(part.vertices)
+    for loop in trimesh.graph.connected_components(boundary, min_len=2):
+        rim = boundary[np.isin(boundary[:, 0], loop)]
+        vertices.append(part.vertices[loop].mean(axis=0)[None])
+        faces.append(np.column_stack([rim, np.full(len(rim), apex)]))
+        apex += 1
+    return np.vstack(vertices), np.vstack(faces)
+
+
+def _distances(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Each point's distance to the surface of triangles (open3d's Embree scene: one query for all)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
+                        o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+
+
+def _diagonal(mesh: trimesh.Trimesh) -> float:
+    return float(np.linalg.norm(mesh.extents))
+
+
+def _coacd(mesh: trimesh.Trimesh, config: DecompositionConfig, threshold: float) -> list[trimesh.Trimesh]:
     import coacd
 
-    mesh = simplified(mesh, config.simplify_faces)
     coacd.set_log_level("error")
     result = coacd.run_coacd(
         coacd.Mesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)),
-        threshold=config.threshold,
+        threshold=threshold,
         max_convex_hull=config.max_convex_hull,
         preprocess_mode=config.preprocess_mode,
         resolution=config.resolution,
@@ -332,6 +431,6 @@ def _hulls_ply(hulls: list[trimesh.Trimesh], header: str) -> bytes:
 
 
 __all__ = ["CATEGORY_DECOMPOSITIONS", "DEFAULT_DECOMPOSITION", "FAST_CATEGORIES", "FAST_DECOMPOSITION",
-           "LEGACY_DECOMPOSITION", "TEAPOT_DECOMPOSITION", "DecompositionConfig", "cache_path", "collision_cache_dir",
-           "content_cache_path", "convex_parts", "decompose", "decomposition_ply", "default_decomposition",
-           "simplified"]
+           "LEGACY_DECOMPOSITION", "MAX_SEPARATE_PARTS", "TEAPOT_DECOMPOSITION", "DecompositionConfig", "cache_path",
+           "collision_cache_dir", "content_cache_path", "convex_parts", "decompose", "decomposition_ply",
+           "default_decomposition", "nearly_convex", "separate_parts", "simplified"]
