@@ -443,6 +443,11 @@ class AffordGenEnv(BaseEnv):
         obj = self.objects[i]
         return float(torch.linalg.norm(obj.linear_velocity[0])), float(torch.linalg.norm(obj.angular_velocity[0]))
 
+    def pour_tilt_deg(self, function_point: np.ndarray, max_tilt_deg: float) -> float | None:
+        """The tilt a skill must reach to empty the held vessel toward ``function_point``; None for a task
+        that pours nothing (``sim.teapot_pour.PourEnv`` answers from the vessel's shape)."""
+        return None
+
     def has_keypoints(self) -> bool:
         """Whether the mesh carries the task's keypoints (a mesh evaluated without any is scored by physics only)."""
         spec = self.task_spec

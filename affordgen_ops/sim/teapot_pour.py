@@ -28,7 +28,7 @@ from affordgen_ops.sim.success import (
     pour_direction,
     pour_success,
 )
-from affordgen_ops.sim.vessel import LIQUID_BIT, Liquid, LiquidSpec, vessel_geometry_of_file
+from affordgen_ops.sim.vessel import LIQUID_BIT, Liquid, LiquidSpec, pour_tilt_deg, vessel_geometry_of_file
 
 CUP_POSITION = (0.06, 0.17)
 
@@ -56,6 +56,15 @@ class PourEnv(AffordGenEnv):
         geometry = vessel_geometry_of_file(str(path), self.task_spec.category, path.stat().st_mtime_ns,
                                            self.liquid_spec)
         self.liquid.reset(geometry, self.object_poses0[0])
+
+    def pour_tilt_deg(self, function_point: np.ndarray, max_tilt_deg: float) -> float | None:
+        """The least tilt toward ``function_point`` at which the held vessel's liquid is all let out
+        (``vessel.pour_tilt_deg``, on the liquid found on this mesh), at most ``max_tilt_deg``: a mug's rim
+        needs far more than a teapot's spout, so a skill replayed from another vessel is carried on to it."""
+        path = self.object_asset.mesh_path
+        geometry = vessel_geometry_of_file(str(path), self.task_spec.category, path.stat().st_mtime_ns,
+                                           self.liquid_spec)
+        return pour_tilt_deg(geometry, pour_direction(function_point), 1.0, max_tilt_deg)
 
     def _after_control_step(self) -> None:
         obj = self.objects[0]._objs[0]

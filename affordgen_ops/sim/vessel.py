@@ -16,8 +16,10 @@ is tilted so far that its lowest outlet lies below the liquid's surface, spheres
 with the outlet's velocity and fall, colliding with the cup only (``LIQUID_GROUPS``): as many as the share
 of the liquid's depth the outlet has sunk below its surface (all once it is a full depth below), at most
 one a control step. The pour succeeds when enough of them lie inside the cup
-(``success.physical_pour_success``). The spheres have no visual shape, so the camera never sees them: the
-policy's observations are those of training.
+(``success.physical_pour_success``). How far a vessel must tilt to let its liquid out (``pour_tilt_deg``)
+is a fact of its shape: a mug, whose outlet is its rim, must tilt much further than a teapot.
+The spheres have no visual shape, so the camera never sees them: the policy's observations are those of
+training.
 """
 
 from __future__ import annotations
@@ -99,6 +101,33 @@ def sunk_share(geometry: VesselGeometry, pose: np.ndarray) -> float:
 def spilling(geometry: VesselGeometry, pose: np.ndarray) -> bool:
     """Whether the lowest outlet lies below the liquid's surface: the liquid runs out."""
     return sunk_share(geometry, pose) > 0.0
+
+
+def tilted_toward(direction: np.ndarray, tilt_deg: float) -> np.ndarray:
+    """4x4 rotation tilting the canonical horizontal ``direction`` down by ``tilt_deg`` (about z x direction)."""
+    from scipy.spatial.transform import Rotation
+
+    axis = np.cross([0.0, 0.0, 1.0], np.asarray(direction, dtype=float))
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(np.radians(tilt_deg) * axis / np.linalg.norm(axis)).as_matrix()
+    return m
+
+
+def pour_tilt_deg(geometry: VesselGeometry, direction: np.ndarray, share: float = 1.0,
+                  max_tilt_deg: float = 90.0, step_deg: float = 0.5) -> float:
+    """The least tilt toward ``direction`` at which the lowest outlet has sunk ``share`` of the liquid's depth
+    below its surface (``sunk_share``: that share of the spheres let out), else ``max_tilt_deg``.
+
+    Why: how far a vessel must tilt to pour is a fact of its shape. A teapot's spout end lies far out from its
+    axis and lets everything out by 35-48 degrees; a mug's rim lies a radius out and lets out one to three
+    spheres of eight at the 42-46 degrees a teapot's skill reaches, half only past 60-65 (all only at 90,
+    where its rim has sunk a radius, if that is the liquid's depth). A skill replayed from another vessel must
+    reach this tilt, not the source's angle, to pour.
+    """
+    for tilt in np.arange(0.0, max_tilt_deg + 1e-9, step_deg):
+        if sunk_share(geometry, tilted_toward(direction, float(tilt))) >= share - 1e-9:
+            return float(tilt)
+    return float(max_tilt_deg)
 
 
 class Liquid:

@@ -374,7 +374,8 @@ def _generate(session: GenerationSession, spec: TaskSpec, asset, planned: dict[s
         adjust, slide = run.adjustments.of(k, src)
         outcome = EpisodeOutcome(i, ep_seed, pose, src.path.name, None, "", "")
         outcome.grasp_turn_deg = _turn_deg(adjust)
-        episode = Episode(src, run.affording_point, run.function_point, pose.matrix(0.0), goal, adjust, slide)
+        episode = Episode(src, run.affording_point, run.function_point, pose.matrix(0.0), goal, adjust, slide,
+                          pour_tilt_deg=run.pour_tilt_deg)
         segments, actions, observed = _execute(
             config, planner, outcome, run.totals, pose.matrix(0.0), lead,
             simulate=partial(run_with_regrasp, session.env, planner, episode, pose, ep_seed, lead,
@@ -458,6 +459,8 @@ class _MeshRun:
     affording_point: np.ndarray
     function_point: np.ndarray
     adjustments: _GraspAdjustments
+    #: a pour's tilt to empty this mesh's vessel (``Episode.pour_tilt_deg``); None: the task pours nothing
+    pour_tilt_deg: float | None = None
     totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(
         ("planning_s", "ik_s", "transition_s", "fk_s", "simulation_s"), 0.0))
     outcomes: list[EpisodeOutcome] = field(default_factory=list)
@@ -468,10 +471,11 @@ class _MeshRun:
               config: GenerationConfig) -> _MeshRun:
         from affordgen_ops.trajectories.simcheck import drive_lag_s
 
-        aff = planned[spec.affording_point]
+        aff, fun = planned[spec.affording_point], planned[spec.function_point]
         return cls(session.episode_planner(config.plan),
                    drive_lag_s(session.env) if config.plan.track_lead else 0.0,
-                   aff, planned[spec.function_point], _GraspAdjustments(config.plan, asset, aff))
+                   aff, fun, _GraspAdjustments(config.plan, asset, aff),
+                   session.env.unwrapped.pour_tilt_deg(fun, config.plan.max_pour_tilt_deg))
 
     def record(self, outcome: EpisodeOutcome, row, total: int, progress) -> None:
         """Keep one attempt's outcome (and its rows, None when it made no segments); report progress."""

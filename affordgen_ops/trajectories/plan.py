@@ -37,7 +37,9 @@ import numpy as np
 import trimesh
 
 from affordgen_ops.errors import AffordGenError
+from affordgen_ops.sim.success import pour_direction
 from affordgen_ops.trajectories.replay import (
+    carry_tilt_on,
     ee_to_function_point,
     invert,
     transfer_grasp_segment,
@@ -116,6 +118,10 @@ class PlanConfig:
     #: (``regrasp.run_with_regrasp``, ``regrasp.REGRASP_SLIDES_M``); False: one run per pose
     regrasp: bool = True
     arrival_tolerance_rad: float = 0.05  #: a Cartesian transition must end this close to the chosen configuration
+    #: a pour's skill tilts on until the vessel is empty (``Episode.pour_tilt_deg``), at most this far: a mug
+    #: poured with a teapot's 42-46 degrees lets out 1-3 of its 8 spheres, and 70 empties most mugs of range A
+    #: (the tuning range) far enough; a teapot's skill already tilts past what empties it
+    max_pour_tilt_deg: float = 70.0
     object_point_spacing_m: float = 0.008
 
 
@@ -508,8 +514,11 @@ class EpisodePlanner:
             ee_in_object = invert(ep.object_pose) @ grasp
         ee_to_fun_new = ee_to_function_point(ee_in_object, ep.function_point)
         reference = ep.goal_pose @ _rot_z(np.radians(turn_deg))
-        return transfer_skill_segment(ep.source.skill_poses, ep.source.ee_to_fun(), ee_to_fun_new, ep.source.goal,
-                                      reference)
+        targets = transfer_skill_segment(ep.source.skill_poses, ep.source.ee_to_fun(), ee_to_fun_new,
+                                         ep.source.goal, reference)
+        if ep.pour_tilt_deg is None:
+            return targets
+        return carry_tilt_on(targets, ee_to_fun_new, pour_direction(ep.function_point), ep.pour_tilt_deg)
 
     def turns(self, ep: Episode, hand: np.ndarray, ee_in_object: np.ndarray | None) -> list[float]:
         """The goal's symmetric turns to try for the skill, those needing the least turn of the hand first.
@@ -749,6 +758,9 @@ class Episode:
     #: world points of the task's other objects where they are now (several objects: the shoe not in hand),
     #: obstacles for every stage of this object; None: none
     obstacles: np.ndarray | None = None
+    #: a pour: the tilt (degrees) its skill must reach to empty the vessel toward the function point
+    #: (``AffordGenEnv.pour_tilt_deg``; ``replay.carry_tilt_on``); None: the skill's tilt as replayed
+    pour_tilt_deg: float | None = None
 
 
 def local_axis(mesh: trimesh.Trimesh, point: np.ndarray, normal: np.ndarray, radius: float,

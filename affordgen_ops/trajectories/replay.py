@@ -89,3 +89,28 @@ def transfer_skill_segment(
     if x_fun is not None and x_fun_new is not None:
         fun_local = translate_local(fun_local, np.asarray(x_fun_new) - np.asarray(x_fun))
     return np.asarray(reference_new, dtype=float) @ fun_local @ invert(ee_to_fun_new)
+
+
+def carry_tilt_on(ee_world: np.ndarray, ee_to_fun: np.ndarray, direction_local: np.ndarray,
+                  tilt_deg: float) -> np.ndarray:
+    """Skill end-effector poses whose held object tilts on, toward ``direction_local`` (object frame,
+    horizontal), until its vertical axis leans ``tilt_deg`` from the world's at the skill's peak.
+
+    Each function-point frame is turned about the function point itself, by the missing tilt times the
+    share of the peak the source's own tilt has reached at that step: the function point keeps its path
+    relative to the goal and the extra tilt grows with the source's. Unchanged where the skill already
+    tilts that far (or does not tilt at all).
+    """
+    from scipy.spatial.transform import Rotation
+
+    fun = np.asarray(ee_world, dtype=float) @ ee_to_fun
+    tilt = np.degrees(np.arccos(np.clip(fun[:, 2, 2], -1.0, 1.0)))
+    peak = float(tilt.max()) if len(tilt) else 0.0
+    extra = float(tilt_deg) - peak
+    if extra <= 0.0 or peak < 1.0:
+        return np.asarray(ee_world, dtype=float)
+    axis = np.cross([0.0, 0.0, 1.0], np.asarray(direction_local, dtype=float))
+    axis /= np.linalg.norm(axis)
+    turns = np.tile(np.eye(4), (len(fun), 1, 1))
+    turns[:, :3, :3] = Rotation.from_rotvec(np.radians(extra * tilt / peak)[:, None] * axis).as_matrix()
+    return fun @ turns @ invert(ee_to_fun)
