@@ -10,7 +10,9 @@ run has finished, bring it down.
 The partitions' inputs (canonical meshes, correspondences, the task's source) must already be in
 ``--storage`` (e.g. after ``make demo``, which materialises them for the bundled knives). Wall time counts
 from the backfill command to the last run's end: run launches and code-location imports included, as a
-user sees them.
+user sees them. Each backfill's steps are listed in the order they started, with their start and end: the
+cluster starts queued steps longest first (their Dask priority is the step's last recorded duration,
+``pipelines.executors.expected_step_seconds``), so the order shows whether a long step was left for last.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/backfill_speedup.py --storage storage \\
         --category knife --partitions knife_000 knife_001 knife_002 knife_004 --workers 1 2
@@ -59,7 +61,7 @@ def backfill_once(workers: int, category: str, partitions: list[str], storage: P
             daemon = subprocess.Popen([str(BIN / "dagster-daemon"), "run", "-m", "pipelines.definitions"], env=env,
                                       cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                       start_new_session=True)
-            started = time.monotonic()
+            started, launched = time.monotonic(), time.time()
             cli = subprocess.Popen(
                 [str(BIN / "dagster"), "job", "backfill", "-m", "pipelines.definitions", "-j",
                  f"{category}_trajectories_job", "--partitions", ",".join(partitions), "--noprompt"],
@@ -79,10 +81,26 @@ def backfill_once(workers: int, category: str, partitions: list[str], storage: P
                 stop_process_group(cli)
                 stop_process_group(daemon)
             ok = sum(r.status == dg.DagsterRunStatus.SUCCESS for r in runs)
+            steps = step_timeline(instance, runs, launched)
     finally:
         subprocess.run([str(DEPLOY), "down"], check=False, cwd=REPO)
-    print(f"  {workers} worker(s): {ok}/{len(partitions)} runs succeeded in {wall:.1f} s", file=sys.stderr)
-    return {"workers": workers, "wall_s": wall, "succeeded": ok, "partitions": len(partitions)}
+    print(f"  {workers} worker(s): {ok}/{len(partitions)} runs succeeded in {wall:.1f} s; steps in start order "
+          "(partition/step: start-end s after the backfill command):", file=sys.stderr)
+    for step in steps:
+        print(f"    {step['partition']}/{step['step']}: {step['start_s']:.0f}-{step['end_s']:.0f}", file=sys.stderr)
+    return {"workers": workers, "wall_s": wall, "succeeded": ok, "partitions": len(partitions), "steps": steps}
+
+
+def step_timeline(instance, runs, launched: float) -> list[dict]:
+    """Every step of ``runs`` with its start and end in seconds after ``launched`` (epoch), in start order:
+    from the instance's own step records, so the order the cluster ran them in (longest first) shows."""
+    steps = []
+    for run in runs:
+        for stats in instance.get_run_step_stats(run.run_id):
+            if stats.start_time and stats.end_time:
+                steps.append({"partition": run.tags.get("dagster/partition", "?"), "step": stats.step_key,
+                              "start_s": stats.start_time - launched, "end_s": stats.end_time - launched})
+    return sorted(steps, key=lambda s: s["start_s"])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,6 +26,14 @@ upstream step skips its downstream steps instead of running them without inputs,
 up on (``KilledWorker``) fails its step with one line, and ``retries`` lets a step's ``RetryPolicy`` run
 again on the worker. A worker that dies in a step is Dask's to handle: the scheduler runs the task again
 on another worker (``distributed.scheduler.allowed-failures`` times, 3 by default); docs/deployment.md.
+
+Longest first. Each task's Dask priority is how long its step took the last time it materialised its
+asset's partition, else any partition (``expected_step_seconds``, from the instance's own step records), so that a
+backfill's queued steps start longest first and no long step is left to run alone at the end while the
+other workers idle (a mug backfill on 2 workers: mug-pour's 90-second steps first, then mug-hang's). The
+scheduler keeps the queue only while each worker holds one task (``worker-saturation`` 1.0, which
+``scripts/dask_local.sh`` and ``deploy/k8s/dask.yaml`` set); at Dask's default, 1.1, a one-thread worker
+takes a second task into its own queue, in arrival order.
 """
 
 from __future__ import annotations
@@ -64,6 +72,7 @@ __all__ = [
     "DaskStepExecutor",
     "affordgen_executor",
     "default_execution_config",
+    "expected_step_seconds",
 ]
 
 #: The modes of ``affordgen_executor`` (the keys under ``execution: config:``).
@@ -162,6 +171,28 @@ def run_step_on_worker(upstream: Sequence[Sequence[str]], serialized_args: str) 
         return [serialize_value(e) for e in events]
 
 
+def expected_step_seconds(instance: dg.DagsterInstance, step_key: str, asset_keys: Sequence[dg.AssetKey],
+                          partition_key: str | None = None) -> int:
+    """Whole seconds the step ``step_key`` took in the run that last materialised one of ``asset_keys``:
+    for ``partition_key`` if that partition has been materialised (the same mesh costs about the same
+    again), else for any partition; 0 when none has been, or that run kept no timing of the step."""
+    for partitions in ([partition_key], None) if partition_key else (None,):
+        for asset_key in asset_keys:
+            found = instance.fetch_materializations(dg.AssetRecordsFilter(asset_key, asset_partitions=partitions),
+                                                    limit=1).records
+            if not found:
+                continue
+            for stats in instance.get_run_step_stats(found[0].run_id, step_keys=[step_key]):
+                if stats.start_time and stats.end_time and stats.end_time > stats.start_time:
+                    return round(stats.end_time - stats.start_time)
+    return 0
+
+
+def _step_asset_keys(step) -> list[dg.AssetKey]:
+    return [output.properties.asset_key for output in step.step_outputs
+            if output.properties is not None and output.properties.asset_key is not None]
+
+
 def _dask_resources(tags: Mapping[str, str]) -> dict[str, float]:
     import json
 
@@ -207,6 +238,8 @@ class DaskStepExecutor(dg.Executor):
                         run_step_on_worker, upstream, serialize_value(args),
                         key=f"{STEP_KEY_PREFIX}-{run.run_id}.{step.key}",  # see the module docstring
                         resources=_dask_resources(step.tags),
+                        priority=expected_step_seconds(plan_context.instance, step.key, _step_asset_keys(step),
+                                                       run.tags.get("dagster/partition")),
                         pure=False,
                     )
                     steps[futures[step.key].key] = step

@@ -97,7 +97,9 @@ with conn.cursor() as cur:
 PY
     if ! alive scheduler; then
         log "dask scheduler on $SCHEDULER"
-        start_bg scheduler "$BIN/dask" scheduler --host 127.0.0.1 --port "$DASK_PORT" --no-dashboard
+        # one task per one-thread worker: the rest wait on the scheduler, longest first (pipelines/executors.py)
+        DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 \
+            start_bg scheduler "$BIN/dask" scheduler --host 127.0.0.1 --port "$DASK_PORT" --no-dashboard
     fi
     local i
     for i in $(seq 1 "$workers"); do

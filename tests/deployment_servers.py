@@ -197,14 +197,15 @@ def start_dask_cluster(workers: int, env: Mapping[str, str], logs: Path) -> Dask
     address = f"tcp://127.0.0.1:{port}"
     cluster = DaskCluster(address)
 
-    def spawn(name: str, args: list[str]) -> None:
+    def spawn(name: str, args: list[str], extra: Mapping[str, str] | None = None) -> None:
         with open(logs / f"{name}.log", "wb") as log:
-            cluster.processes.append(subprocess.Popen(args, env=dict(env), cwd=REPO_ROOT, stdout=log,
+            cluster.processes.append(subprocess.Popen(args, env={**env, **(extra or {})}, cwd=REPO_ROOT, stdout=log,
                                                       stderr=subprocess.STDOUT, start_new_session=True))
 
     try:
+        # as scripts/dask_local.sh starts it: one task per one-thread worker, the rest queued longest first
         spawn("scheduler", [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                            "--no-dashboard"])
+                            "--no-dashboard"], {"DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0"})
         for i in range(workers):
             spawn(f"worker{i}", [str(BIN / "dask"), "worker", address, "--name", f"worker{i}", "--nworkers", "1",
                                  "--nthreads", "1", "--no-dashboard", "--death-timeout", "60",

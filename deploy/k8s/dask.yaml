@@ -30,6 +30,8 @@ spec:
         - name: scheduler
           image: registry.example.com/affordgen:0.1.0
           command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
+          env:  # one task per one-thread worker: queued steps start longest first (pipelines/executors.py)
+            - {name: DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION, value: "1.0"}
           ports:
             - {containerPort: 8786, name: scheduler}
             - {containerPort: 8787, name: dashboard}
