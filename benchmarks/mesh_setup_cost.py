@@ -56,7 +56,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 TASK_OF = {"mug": "mug-hang", "handbag": "handbag-hang", "teapot": "teapot-pour", "knife": "knife-cut"}
 MESH_SEED0 = 1000
-REAL_DIR = Path(__file__).resolve().parents[1] / "data" / "real_meshes"
 
 
 def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, storage: str) -> dict:
@@ -72,6 +71,7 @@ def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, st
     from affordgen_ops.sim.convex import LEGACY_DECOMPOSITION, convex_parts, default_decomposition
     from affordgen_ops.trajectories.generate import GenerationSession, demos_of, target_asset
     from affordgen_ops.trajectories.targets import canonical_target, transferred_keypoints
+    from benchmarks.generation_yield import REAL_DIR
 
     torch.set_num_threads(1)
     task = TASK_OF[category]

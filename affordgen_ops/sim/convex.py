@@ -264,7 +264,7 @@ def decompose(mesh: trimesh.Trimesh, config: DecompositionConfig = DEFAULT_DECOM
         else:
             threshold = min(1.0, config.threshold * size / max(_diagonal(part), 1e-12))
             hulls.extend(_coacd(simplified(part, config.simplify_faces), config, threshold))
-    return [h for h in hulls if h.volume > 1e-12]
+    return hulls  # CoACD's hulls and the nearly convex parts' hulls all have volume
 
 
 def separate_parts(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:

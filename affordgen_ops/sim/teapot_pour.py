@@ -52,19 +52,19 @@ class PourEnv(AffordGenEnv):
 
     def _initialize_episode(self, env_idx, options: dict) -> None:
         super()._initialize_episode(env_idx, options)
+        self.liquid.reset(self._vessel_geometry(), self.object_poses0[0])
+
+    def _vessel_geometry(self):
+        """The held mesh's vessel (``vessel.vessel_geometry_of_file``: cached per file version)."""
         path = self.object_asset.mesh_path
-        geometry = vessel_geometry_of_file(str(path), self.task_spec.category, path.stat().st_mtime_ns,
-                                           self.liquid_spec)
-        self.liquid.reset(geometry, self.object_poses0[0])
+        return vessel_geometry_of_file(str(path), self.task_spec.category, path.stat().st_mtime_ns,
+                                       self.liquid_spec)
 
     def pour_tilt_deg(self, function_point: np.ndarray, max_tilt_deg: float) -> float | None:
         """The least tilt toward ``function_point`` at which the held vessel's liquid is all let out
         (``vessel.pour_tilt_deg``, on the liquid found on this mesh), at most ``max_tilt_deg``: a mug's rim
         needs far more than a teapot's spout, so a skill replayed from another vessel is carried on to it."""
-        path = self.object_asset.mesh_path
-        geometry = vessel_geometry_of_file(str(path), self.task_spec.category, path.stat().st_mtime_ns,
-                                           self.liquid_spec)
-        return pour_tilt_deg(geometry, pour_direction(function_point), 1.0, max_tilt_deg)
+        return pour_tilt_deg(self._vessel_geometry(), pour_direction(function_point), 1.0, max_tilt_deg)
 
     def _after_control_step(self) -> None:
         obj = self.objects[0]._objs[0]
