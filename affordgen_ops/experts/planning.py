@@ -73,6 +73,17 @@ def pose7(matrix: np.ndarray) -> np.ndarray:
     return np.concatenate([p, q])
 
 
+def pose7s(matrices: np.ndarray) -> np.ndarray:
+    """``pose7`` of each of (N, 4, 4) in one scipy call: the same values (scipy converts each matrix
+    alike), without its per-call overhead, a fifth of a millisecond per IK target."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.asarray(matrices, dtype=float).reshape(-1, 4, 4)
+    if not len(m):
+        return np.zeros((0, 7))
+    return np.column_stack([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat(scalar_first=True)])
+
+
 def surface_points(mesh: trimesh.Trimesh, transform: np.ndarray, spacing: float = 0.008, seed: int = 0) -> np.ndarray:
     """Points covering a mesh's surface (about one per ``spacing`` squared), in the world."""
     count = int(np.clip(mesh.area / spacing**2, 64, 6000))
@@ -149,6 +160,7 @@ class ArmPlanner:
             move_group="panda_hand_tcp",
         )
         self.planner.set_base_pose(pose7(actor_matrix(robot)))
+        self._base_inverse = self._base_tf_inverse()
         self._vel = np.asarray(self.planner.joint_vel_limits, dtype=float) * config.vel_scale
         self._acc = np.asarray(self.planner.joint_acc_limits, dtype=float) * config.acc_scale
         self.set_speed(1.0)
@@ -273,17 +285,59 @@ class ArmPlanner:
             return True
         return use_env and self.attached_collides(arm_q)
 
-    def ik(self, target: np.ndarray, seed_qpos: np.ndarray, use_env: bool = True) -> np.ndarray | None:
-        """A collision-free IK solution near ``seed_qpos`` (then near seeded random starts), or None."""
-        goal = self.planner.transform_goal_to_wrt_base(pose7(target))
+    def _path_in_collision(self, arm_qs, use_env: bool) -> bool:
+        """Whether any of the configurations ``arm_qs`` collides: the robot and the point cloud for each
+        (mplib), then the held object for all of them at once (``attached_collides_any``). The same answer
+        as ``_in_collision`` on each in turn."""
+        world = self.planner.planning_world
+        world.set_use_point_cloud(use_env and len(self.obstacles) > 0)
+        world.set_use_attach(False)
+        for arm_q in arm_qs:
+            world.set_qpos_all(arm_q)
+            if world.collide():
+                return True
+        return use_env and self.attached_collides_any(arm_qs)
+
+    def attached_collides_any(self, arm_qs) -> bool:
+        """Whether the held object collides at any of ``arm_qs`` (a planner may batch the test)."""
+        return any(self.attached_collides(q) for q in arm_qs)
+
+    def _base_tf_inverse(self) -> np.ndarray:
+        """The inverse of the robot base's 4x4, built as ``mplib.Planner.transform_goal_to_wrt_base``
+        builds it (the base does not move, so once instead of once per IK target)."""
+        from transforms3d.quaternions import quat2mat
+
+        base_pose = self.planner.robot.get_base_pose()
+        base_tf = np.eye(4)
+        base_tf[0:3, 3] = base_pose[:3]
+        base_tf[0:3, 0:3] = quat2mat(base_pose[3:])
+        return np.linalg.inv(base_tf)
+
+    def _goal_wrt_base(self, target7: np.ndarray) -> np.ndarray:
+        """``mplib.Planner.transform_goal_to_wrt_base`` with the base's inverse computed once: the same
+        operations on the same values."""
+        from transforms3d.quaternions import mat2quat, quat2mat
+
+        goal_tf = np.eye(4)
+        goal_tf[0:3, 3] = target7[:3]
+        goal_tf[0:3, 0:3] = quat2mat(target7[3:])
+        goal_tf = self._base_inverse.dot(goal_tf)
+        out = np.zeros(7)
+        out[:3] = goal_tf[0:3, 3]
+        out[3:] = mat2quat(goal_tf[0:3, 0:3])
+        return out
+
+    def ik(self, target: np.ndarray, seed_qpos: np.ndarray, use_env: bool = True,
+           target7: np.ndarray | None = None) -> np.ndarray | None:
+        """A collision-free IK solution near ``seed_qpos`` (then near seeded random starts), or None.
+        ``target7``: ``pose7(target)`` when the caller has it (``pose7s`` of a whole path)."""
+        target7 = pose7(target) if target7 is None else target7
+        goal = self._goal_wrt_base(target7)
         model = self.planner.pinocchio_model
         idx = self.planner.move_group_link_id
         start = self.planner.pad_qpos(np.array(seed_qpos, dtype=float))
         best: tuple[float, np.ndarray] | None = None
-        # restarts drawn from a generator seeded by the target: the same question gets the same answer
-        rng = np.random.RandomState(int(abs(hash(tuple(np.round(pose7(target), 3)))) % (2**31)))
-        starts = [start] + [self._random_start(start, rng) for _ in range(self.config.ik_attempts)]
-        for q0 in starts:
+        for q0 in self._ik_starts(start, target7):
             q, ok, _ = model.compute_IK_CLIK(idx, goal, q0)
             q = np.asarray(q, dtype=float)
             arm = q[self.arm_idx]
@@ -297,6 +351,14 @@ class ArmPlanner:
             if q0 is start:
                 break
         return None if best is None else best[1]
+
+    def _ik_starts(self, start: np.ndarray, target7: np.ndarray):
+        """``start``, then ``config.ik_attempts`` random restarts drawn from a generator seeded by the target
+        (the same question gets the same answer), made only when asked for: most IK converges from ``start``."""
+        yield start
+        rng = np.random.RandomState(int(abs(hash(tuple(np.round(target7, 3)))) % (2**31)))
+        for _ in range(self.config.ik_attempts):
+            yield self._random_start(start, rng)
 
     def _random_start(self, start: np.ndarray, rng: np.random.RandomState) -> np.ndarray:
         q = start.copy()
@@ -337,7 +399,7 @@ class ArmPlanner:
         b = np.asarray(goal_q, dtype=float)[self.arm_idx]
         steps = max(2, int(np.ceil(np.abs(b - a).max() / self.config.joint_step_rad)) + 1)
         line = np.linspace(a, b, steps)
-        if any(self._in_collision(q, use_env) for q in line[1:]):
+        if self._path_in_collision(line[1:], use_env):
             return None
         return self._timed(line)
 
@@ -377,7 +439,7 @@ class ArmPlanner:
 
         def free(q0: np.ndarray, q1: np.ndarray) -> bool:
             n = max(1, int(np.ceil(np.abs(q1 - q0).max() / self.config.joint_step_rad)))
-            return not any(self._in_collision(q0 + (q1 - q0) * k / n, use_env) for k in range(1, n + 1))
+            return not self._path_in_collision([q0 + (q1 - q0) * k / n for k in range(1, n + 1)], use_env)
 
         trees = [([a], [-1]), ([b], [-1])]
         for it in range(self.config.rrt_iterations):
@@ -450,7 +512,7 @@ class ArmPlanner:
         if result["status"] != "Success":
             return None
         path = np.asarray(result["position"], dtype=float)
-        if use_env and self.attached and any(self.attached_collides(q) for q in path[::2]):
+        if use_env and self.attached and self.attached_collides_any(path[::2]):
             return None
         return path
 

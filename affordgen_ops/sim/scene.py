@@ -139,8 +139,16 @@ def actor_matrix(actor) -> np.ndarray:
     """World pose of a ManiSkill actor or link (first sub-scene) as 4x4.
 
     Converted in numpy: ManiSkill's batched torch conversion costs more than a physics step on the CPU.
+    On the CPU simulator the pose is read from SAPIEN directly, as ManiSkill reads it (an actor's entity
+    pose, a link's ``entity_pose``): the same float32 values, without building a batched ``Pose`` (a
+    pour reads its vessel's pose every control step).
     """
-    raw = actor.pose.raw_pose[0].cpu().numpy().astype(float)
+    first = actor._objs[0]
+    if actor.scene.gpu_sim_enabled or not isinstance(first, sapien.Entity | physx.PhysxArticulationLinkComponent):
+        raw = actor.pose.raw_pose[0].cpu().numpy().astype(float)  # the GPU simulator, an articulation's root
+    else:
+        pose = first.pose if isinstance(first, sapien.Entity) else first.entity_pose
+        raw = np.concatenate([pose.p, pose.q]).astype(float)
     out = np.eye(4)
     out[:3, :3] = quat_matrix(raw[3:])
     out[:3, 3] = raw[:3]

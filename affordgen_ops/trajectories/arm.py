@@ -7,7 +7,9 @@ forearm sweeping through a teapot knocked it out of the fingers in probes). It t
 every hull's every triangle; a saw decomposes into dozens of hulls (its teeth), which made each check
 tens of milliseconds and a transition tens of seconds. ``GenerationArmPlanner.attached_collides`` gives
 the same answer from each hull's distinct face planes, testing only the points within the hull's
-bounding sphere.
+bounding sphere, every hull at once: the hulls' planes stacked (padded with planes every point is
+inside of), one matrix product per check instead of a Python loop over the hulls. A check is the inner
+loop of every transition (about a millisecond, thousands per attempt), so this is planning's cost.
 """
 
 from __future__ import annotations
@@ -18,6 +20,10 @@ import trimesh
 from affordgen_ops.experts.planning import ARM_LINKS, ArmPlanner, PlanningConfig, collision_meshes, surface_points
 
 LINK_POINT_SPACING_M = 0.015
+#: Configurations of a path whose points are tested together (bounds the stacked points' memory)
+PATH_BATCH = 16
+#: Point-plane tests in one matrix product of ``_inside`` (bounds its memory to a few megabytes)
+PLANE_TESTS = 400_000
 
 
 class GenerationArmPlanner(ArmPlanner):
@@ -25,27 +31,51 @@ class GenerationArmPlanner(ArmPlanner):
 
     def __init__(self, env, config: PlanningConfig | None = None) -> None:
         super().__init__(env, config or PlanningConfig(check_arm_links=True))
-        self._fast_hulls: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []
+        self._hull_normals = np.zeros((3, 0))  #: (3, H * F): every hull's F face normals, padded with zeros
+        self._hull_offsets = np.zeros(0)  #: (H * F,): their offsets plus the margin, the padding's +inf (always inside)
+        self._hull_centres = np.zeros((0, 3))  #: (H, 3) bounding spheres, their radii grown by the margin
+        self._hull_reach_sq = np.zeros(0)
         self._links: list[tuple[int, np.ndarray, np.ndarray, float]] | None = None
 
     def attach(self, hulls: list[trimesh.Trimesh], tcp_to_object: np.ndarray) -> None:
         super().attach(hulls, tcp_to_object)
-        self._fast_hulls = []
+        margin = self.config.point_radius_m
+        planes, centres, reach = [], [], []
         for hull in hulls:
             normals = np.asarray(hull.face_normals, dtype=float)
             offsets = np.einsum("ij,ij->i", normals, np.asarray(hull.triangles_center, dtype=float))
-            planes = np.unique(np.round(np.column_stack([normals, offsets]), 7), axis=0)
+            planes.append(np.unique(np.round(np.column_stack([normals, offsets]), 7), axis=0))
             vertices = np.asarray(hull.vertices, dtype=float)
             centre = vertices.mean(axis=0)
-            self._fast_hulls.append((planes[:, :3], planes[:, 3], centre,
-                                     float(np.linalg.norm(vertices - centre, axis=1).max())))
+            centres.append(centre)
+            reach.append((float(np.linalg.norm(vertices - centre, axis=1).max()) + margin) ** 2)
+        faces = max((len(p) for p in planes), default=0)
+        stacked = np.zeros((len(planes), faces, 4))
+        stacked[:, :, 3] = np.inf
+        for k, p in enumerate(planes):
+            stacked[k, : len(p)] = p
+        self._hull_normals = np.ascontiguousarray(stacked[:, :, :3].reshape(-1, 3).T)
+        self._hull_offsets = stacked[:, :, 3].reshape(-1) + margin
+        self._hull_centres = np.asarray(centres).reshape(-1, 3)
+        self._hull_reach_sq = np.asarray(reach)
 
     def _inside(self, local: np.ndarray) -> bool:
-        """Whether any point (object frame) lies inside a hull grown by the point radius."""
-        margin = self.config.point_radius_m
-        for normals, offsets, centre, radius in self._fast_hulls:
-            near = local[np.einsum("ij,ij->i", local - centre, local - centre) < (radius + margin) ** 2]
-            if len(near) and bool(np.any(np.all(near @ normals.T - offsets <= margin, axis=1))):
+        """Whether any point (object frame) lies inside a hull grown by the point radius: within the hull's
+        bounding sphere and on the inner side of (or within the margin of) each of its face planes."""
+        centres = self._hull_centres
+        if not len(centres) or not len(local):
+            return False
+        gap = local[:, None, :] - centres[None]
+        near = np.einsum("nhk,nhk->nh", gap, gap) < self._hull_reach_sq  # (N, H)
+        rows = near.any(axis=1)
+        if not rows.any():
+            return False
+        points, near = local[rows], near[rows]
+        chunk = max(1, PLANE_TESTS // self._hull_normals.shape[1])
+        for first in range(0, len(points), chunk):
+            block = points[first: first + chunk]
+            within = (block @ self._hull_normals <= self._hull_offsets).reshape(len(block), len(centres), -1)
+            if np.any(within.all(axis=2) & near[first: first + chunk]):
                 return True
         return False
 
@@ -61,20 +91,66 @@ class GenerationArmPlanner(ArmPlanner):
                 return True
         return self.config.check_arm_links and self._hits_arm(arm_q, obj)
 
-    def _hits_arm(self, arm_q: np.ndarray, obj: np.ndarray) -> bool:
-        """Whether an arm link's surface (base to wrist; the hand and fingers hold the object) is inside it."""
+    def attached_collides_any(self, arm_qs) -> bool:
+        """``attached_collides`` over a path's configurations at once: their object poses, the obstacle
+        points near each and the arm links' points near each, all tested in one ``_inside`` per batch."""
+        if not self.attached:
+            return False
+        arm_qs = [np.asarray(q, dtype=float) for q in arm_qs]
+        for first in range(0, len(arm_qs), PATH_BATCH):
+            if self._inside(self._near_points(arm_qs[first: first + PATH_BATCH])):
+                return True
+        return False
+
+    def _near_points(self, arm_qs: list[np.ndarray]) -> np.ndarray:
+        """Every point that could be inside the held object at one of ``arm_qs``, each in the object's
+        frame at its configuration: the obstacle points in its bounding sphere, and (``check_arm_links``)
+        the surface points of each arm link whose bounding sphere reaches it."""
+        self._ensure_links()
+        margin = self.config.point_radius_m
+        model = self.planner.pinocchio_model
+        move_group = self.planner.move_group_link_id
+        parts = []
+        for arm_q in arm_qs:
+            model.compute_forward_kinematics(self.planner.pad_qpos(arm_q))
+            obj = self._base @ pose7_matrix(model.get_link_pose(move_group)) @ self._tcp_to_object
+            rotation, origin = obj[:3, :3], obj[:3, 3]
+            obj_centre = rotation @ self._attached_center + origin
+            if self._tree is not None:
+                near = self._tree.query_ball_point(obj_centre, self._attached_radius + margin)
+                if near:
+                    parts.append((self.obstacles[near] - origin) @ rotation)
+            if not self.config.check_arm_links:
+                continue
+            for index, points, centre, radius in self._links:
+                link = self._robot_base @ pose7_matrix(model.get_link_pose(index))
+                reach = radius + self._attached_radius + margin
+                if np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre) > reach:
+                    continue
+                parts.append((points @ link[:3, :3].T + link[:3, 3] - origin) @ rotation)
+        return np.vstack(parts) if parts else np.zeros((0, 3))
+
+    def _ensure_links(self) -> None:
+        """The arm links' surface points (built on first use)."""
         from affordgen_ops.sim.scene import actor_matrix
 
-        if self._links is None:
-            self._links = []
-            for link in self.env.agent.robot.links:
-                meshes = collision_meshes(link) if link.get_name() in ARM_LINKS else []
-                if meshes:
-                    points = surface_points(trimesh.util.concatenate(meshes), np.eye(4), LINK_POINT_SPACING_M)
-                    centre = points.mean(axis=0)
-                    self._links.append((self.planner.link_name_2_idx[link.get_name()], points, centre,
-                                        float(np.linalg.norm(points - centre, axis=1).max())))
-            self._robot_base = actor_matrix(self.env.agent.robot)
+        if self._links is not None:
+            return
+        self._links = []
+        for link in self.env.agent.robot.links:
+            meshes = collision_meshes(link) if link.get_name() in ARM_LINKS else []
+            if meshes:
+                points = np.array(surface_points(trimesh.util.concatenate(meshes), np.eye(4),
+                                                 LINK_POINT_SPACING_M))  # a plain array: trimesh's
+                # TrackedArray re-hashes on every operation, a quarter of a check's time
+                centre = points.mean(axis=0)
+                self._links.append((self.planner.link_name_2_idx[link.get_name()], points, centre,
+                                    float(np.linalg.norm(points - centre, axis=1).max())))
+        self._robot_base = actor_matrix(self.env.agent.robot)
+
+    def _hits_arm(self, arm_q: np.ndarray, obj: np.ndarray) -> bool:
+        """Whether an arm link's surface (base to wrist; the hand and fingers hold the object) is inside it."""
+        self._ensure_links()
         model = self.planner.pinocchio_model
         model.compute_forward_kinematics(self.planner.pad_qpos(np.array(arm_q, dtype=float)))
         obj_centre = obj[:3, :3] @ self._attached_center + obj[:3, 3]

@@ -95,6 +95,11 @@ class PlanConfig:
     max_extra_settle_steps: int = 100  #: more holding, in the simulator, while the object still moves
     rest_speed_m_s: float = 0.01  #: ... faster than this
     rest_angular_speed_rad_s: float = 0.2  #: ... or turning faster than this
+    #: judge "still moves" by the object's recorded path over the last ``REST_WINDOW_STEPS`` (its mean speed)
+    #: instead of the solver's velocity at one instant: a knife pressed on the food or a teapot held at its
+    #: pour keeps a constant 0.03 m/s, 1.5 rad/s velocity in PhysX while its pose does not change, and was
+    #: held for all ``max_extra_settle_steps`` (5 s) of every attempt; False: the earlier instantaneous check
+    rest_from_path: bool = True
     closed_loop: bool = True  #: re-plan from the grip measured in the simulator (``simcheck``)
     regrasp_tolerance_m: float = 0.002  #: re-plan the skill when the measured grip moves its function point more
     track_lead: bool = True  #: command targets ahead by the joint drives' lag (``EpisodePlan.actions``)
@@ -306,13 +311,16 @@ class EpisodePlanner:
         Waypoints from ``optional_from`` on may be dropped: a path that cannot follow them ends where it
         could (the retreat after a release: the object is placed, the hand need not back off exactly).
         """
+        from affordgen_ops.experts.planning import pose7s
+
         start = time.perf_counter()
         try:
             q = np.asarray(seed_q, dtype=float)
             out = []
+            sevens = pose7s(targets)
             for i, target in enumerate(targets):
                 with numerical_failure_is(IK, f"IK of {name} waypoint {i + 1}/{len(targets)}"):
-                    solution = self.planner.ik(target, q, use_env=False)
+                    solution = self.planner.ik(target, q, use_env=False, target7=sevens[i])
                 arm = None if solution is None else np.asarray(solution, dtype=float)[self.arm_idx]
                 jump = 0.0 if arm is None or not out else float(np.abs(arm - out[-1]).max())
                 if arm is None or jump > self.config.max_joint_step_rad:
@@ -456,10 +464,12 @@ class EpisodePlanner:
         p = self.planner
         distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
         poses = slerp_poses(start, goal, int(np.ceil(distance * self.config.slerp_waypoints_per_m)) + 8)
+        from affordgen_ops.experts.planning import pose7s
+
         q = np.asarray(start_q, dtype=float)
         arms = [q[self.arm_idx]]
-        for pose in poses[1:]:
-            solution = p.ik(pose, q, use_env=True)
+        for pose, pose_7 in zip(poses[1:], pose7s(poses[1:]), strict=True):
+            solution = p.ik(pose, q, use_env=True, target7=pose_7)
             if solution is None:
                 return None
             arm = np.asarray(solution, dtype=float)[self.arm_idx]
@@ -763,12 +773,30 @@ class Episode:
     pour_tilt_deg: float | None = None
 
 
+#: Even surface samples of the last few meshes asked about, by content: every replayed source segment asks
+#: ``local_axis`` about the same source and target meshes, and each sampling takes 50 ms (a tenth of an attempt)
+_SAMPLES: dict[str, np.ndarray] = {}
+_SAMPLED_MESHES = 8
+
+
+def _even_samples(mesh: trimesh.Trimesh, count: int = 20000) -> np.ndarray:
+    """``trimesh.sample.sample_surface_even(mesh, count, seed=0)``'s points, cached by the mesh's content."""
+    key = f"{mesh.identifier_hash}:{count}"
+    if key not in _SAMPLES:
+        while len(_SAMPLES) >= _SAMPLED_MESHES:
+            _SAMPLES.pop(next(iter(_SAMPLES)))
+        points, _ = trimesh.sample.sample_surface_even(mesh, count, seed=0)
+        _SAMPLES[key] = np.array(points)
+        _SAMPLES[key].flags.writeable = False
+    return _SAMPLES[key]
+
+
 def local_axis(mesh: trimesh.Trimesh, point: np.ndarray, normal: np.ndarray, radius: float,
                slab: float = 0.006) -> tuple[np.ndarray, float]:
     """The long direction of the surface around ``point`` seen along ``normal``, and how elongated it is
     (ratio of its two spreads; near 1 for a round patch). Only the surface within ``slab`` of the point
     along ``normal`` counts -- what the fingers can reach, not a blade below the handle."""
-    samples, _ = trimesh.sample.sample_surface_even(mesh, 20000, seed=0)
+    samples = _even_samples(mesh)
     n = normal / np.linalg.norm(normal)
     rel = samples - point
     depth = rel @ n

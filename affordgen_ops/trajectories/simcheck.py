@@ -21,8 +21,9 @@ with a short corrective move, if the measured grip moves the function point by m
 Speed (``fast``, the default; ``fast=False`` runs the earlier code path, for before/after measurements).
 The recorder reads the step's contact forces in one pass over the scene's contacts, each looked up by its
 two bodies, instead of one full pass per pair through ManiSkill (4 pairs a step per object: most of the
-recording's time), and each segment's actions become one tensor before stepping, not one conversion
-per step. The recorded states are the same: the same contacts summed in the same order
+recording's time), and each segment's joint targets are computed at once and set on SAPIEN's joints
+directly (``DirectDrive``), not through ManiSkill's controllers step by step. The recorded states are
+the same: the same contacts summed in the same order, the same float32 targets
 (``tests/test_mesh_setup_cache.py`` compares both paths step by step and a whole generated parquet).
 """
 
@@ -183,6 +184,81 @@ def advance(env, action: np.ndarray) -> None:
     u._elapsed_steps += 1
 
 
+class DirectDrive:
+    """One control step of ``pd_joint_pos`` with the joint targets set on SAPIEN's joints directly.
+
+    ManiSkill's controllers turn each step's action into drive targets with a dozen small tensor
+    operations, then set each joint's target through its batched wrapper: a third of a millisecond a
+    step, on the CPU as much as the physics of a light scene. Here a whole segment's targets are computed
+    at once with the controllers' own tensors and arithmetic (the gripper's clip-and-scale and mimic
+    joint, elementwise, so the same float32 values), and each step only hands them to the PhysX joints
+    and steps the scene as ``BaseEnv._step_action`` does. The controllers' ``before_simulation_step``
+    only counts sub-steps when, as here, they do not interpolate; their targets are left as the last
+    step's. ``applies`` says whether an environment is one this reproduces (CPU simulation, the
+    ``pd_joint_pos`` arm and mimic gripper without deltas or interpolation).
+    """
+
+    def __init__(self, env) -> None:
+        u = env.unwrapped
+        self.u = u
+        controllers = u.agent.controller.controllers
+        self.arm, self.gripper = controllers["arm"], controllers["gripper"]
+        self.joints = [j._objs[0] for j in self.arm.joints] + [j._objs[0] for j in self.gripper.joints]
+        self.arm_dims = u.agent.controller.action_mapping["arm"]
+        self.gripper_dims = u.agent.controller.action_mapping["gripper"]
+
+    @staticmethod
+    def applies(env) -> bool:
+        from mani_skill.agents.controllers.pd_joint_pos import PDJointPosController, PDJointPosMimicController
+
+        u = env.unwrapped
+        if u.gpu_sim_enabled or u.agent.control_mode != "pd_joint_pos":
+            return False
+        controllers = getattr(u.agent.controller, "controllers", {})
+        arm, gripper = controllers.get("arm"), controllers.get("gripper")
+        return (type(arm) is PDJointPosController and type(gripper) is PDJointPosMimicController
+                and len(controllers) == 2
+                and not any(c.config.use_delta or c.config.interpolate for c in (arm, gripper)))
+
+    def targets(self, actions):
+        """(N, 9) float32 joint targets of (N, 8) float32 actions, as the controllers compute them."""
+        import torch
+
+        arm = actions[:, slice(*self.arm_dims)]
+        if self.arm._normalize_action:
+            arm = self.arm._clip_and_scale_action(arm)
+        grip = actions[:, slice(*self.gripper_dims)]
+        if self.gripper._normalize_action:
+            grip = self.gripper._clip_and_scale_action(grip)
+        g = self.gripper
+        fingers = torch.zeros((len(actions), len(g.joints)), dtype=grip.dtype)
+        fingers[:, g.control_joint_indices] = grip
+        fingers[:, g.mimic_joint_indices] = (fingers[:, g.mimic_control_joint_indices] * g._multiplier[None, :]
+                                             + g._offset[None, :])
+        return torch.cat([arm, fingers], dim=1).numpy()
+
+    def step(self, target) -> None:
+        """One control step towards ``target`` (a row of ``targets``)."""
+        u = self.u
+        for k, joint in enumerate(self.joints):
+            joint.drive_target = target[k: k + 1]
+        u._before_control_step()
+        for _ in range(u._sim_steps_per_control):
+            u._before_simulation_step()
+            u.scene.step()
+            u._after_simulation_step()
+        u._after_control_step()
+        u._elapsed_steps += 1
+
+    def finish(self, target) -> None:
+        """Leave the controllers' targets where the last step put them."""
+        import torch
+
+        last = torch.from_numpy(np.asarray(target, dtype=np.float32))[None]
+        self.arm._target_qpos = last[:, : len(self.arm.joints)].clone()
+        self.gripper._target_qpos = last[:, len(self.arm.joints):].clone()
+
+
 def drive_lag_s(env) -> float:
     """How far (s) the arm's PD joint drives trail a moving target: damping / stiffness."""
     config = env.unwrapped.agent.controller.controllers["arm"].config
@@ -200,6 +276,7 @@ class _Run:
         self.lead_s = lead_s
         self.fast = fast
         self.recorder = Recorder(env, capacity, fast)
+        self.drive = DirectDrive(env) if fast and DirectDrive.applies(env) else None
         self.segments: list[PlannedSegment] = []
         self.actions: list[np.ndarray] = []
         self.seconds = 0.0
@@ -211,15 +288,18 @@ class _Run:
         actions = EpisodePlan(segments, np.eye(4), float(self.u.control_timestep)).actions(self.lead_s)
         self.segments.extend(segments)
         self.actions.append(actions)
-        if self.fast:  # one conversion per segment (the same float32 values ManiSkill converts each step to)
+        if self.drive is not None and len(actions):
             import torch
 
-            steps = torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
+            targets = self.drive.targets(torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32)))
+            for target in targets:
+                self.recorder()
+                self.drive.step(target)
+            self.drive.finish(targets[-1])
         else:
-            steps = actions
-        for action in steps:
-            self.recorder()
-            advance(self.env, action)
+            for action in actions:
+                self.recorder()
+                advance(self.env, action)
         self.seconds += time.perf_counter() - start
 
     def holding(self, i: int = 0) -> bool:
@@ -306,15 +386,41 @@ def _regrip(run: _Run, planner: EpisodePlanner, episode: Episode, turn: float, q
     return fixed_arms
 
 
+#: Steps of each settling hold, and the window the object's mean speed is measured over.
+REST_WINDOW_STEPS = 10
+
+
 def _settle(run: _Run, config, skill: PlannedSegment, turn: float, i: int = 0) -> None:
-    """Hold the skill's last pose while released object ``i`` still moves (it may swing), in 10-step holds."""
-    hold = PlannedSegment(skill.name, np.repeat(skill.qpos[-1:], 10, axis=0), np.repeat(skill.gripper[-1:], 10),
+    """Hold the skill's last pose while object ``i`` still moves (a released mug may swing), in 10-step holds.
+
+    ``config.rest_from_path``: "moves" is the object's mean speed over the last window of recorded poses
+    (``path_speeds``), which a swing shows and a solver's standing velocity (an object pressed into
+    another, or held) does not; otherwise the velocity PhysX reports now."""
+    n = REST_WINDOW_STEPS
+    hold = PlannedSegment(skill.name, np.repeat(skill.qpos[-1:], n, axis=0), np.repeat(skill.gripper[-1:], n),
                           "settle", 1.0, turn)
-    for _ in range(config.max_extra_settle_steps // 10):
-        linear, angular = run.u.speeds(i)
+    for _ in range(config.max_extra_settle_steps // n):
+        linear, angular = path_speeds(run, i, n) if config.rest_from_path else run.u.speeds(i)
         if linear <= config.rest_speed_m_s and angular <= config.rest_angular_speed_rad_s:
             break
         run.run([hold])
+
+
+def path_speeds(run: _Run, i: int, steps: int) -> tuple[float, float]:
+    """Object ``i``'s mean linear (m/s) and angular (rad/s) speed along its path over the last ``steps``
+    control steps: the recorded poses and the pose now, the distance and angle between consecutive ones
+    summed and divided by the time."""
+    key = "object_pose" if i == 0 else f"object_{i}_pose"
+    recorded = run.recorder.rows[key][max(0, run.recorder.n - steps): run.recorder.n]
+    now = run.recorder.objects[i].pose
+    poses = np.vstack([recorded, np.r_[now.p, now.q][None]])
+    if len(poses) < 2:
+        return float("inf"), float("inf")
+    seconds = (len(poses) - 1) * float(run.u.control_timestep)
+    linear = float(np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1).sum())
+    dots = np.abs(np.einsum("ij,ij->i", poses[:-1, 3:], poses[1:, 3:]))
+    angular = float((2.0 * np.arccos(np.clip(dots, 0.0, 1.0))).sum())
+    return linear / seconds, angular / seconds
 
 
 def _verdict(run: _Run, finish) -> Execution:
