@@ -7,9 +7,9 @@ forearm sweeping through a teapot knocked it out of the fingers in probes). It t
 every hull's every triangle; a saw decomposes into dozens of hulls (its teeth), which made each check
 tens of milliseconds and a transition tens of seconds. ``GenerationArmPlanner.attached_collides`` gives
 the same answer from each hull's distinct face planes, testing only the points within the hull's
-bounding sphere, every hull at once: the hulls' planes stacked (padded with planes every point is
-inside of), one matrix product per check instead of a Python loop over the hulls. A check is the inner
-loop of every transition (about a millisecond, thousands per attempt), so this is planning's cost.
+bounding sphere: the spheres for every point and hull in one matrix product, the planes of the hulls
+some point is near, and a path's configurations together (``attached_collides_any``). A check is the
+inner loop of every transition (thousands per attempt), so this is much of planning's cost.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from affordgen_ops.experts.planning import ARM_LINKS, ArmPlanner, PlanningConfig
 LINK_POINT_SPACING_M = 0.015
 #: Configurations of a path whose points are tested together (bounds the stacked points' memory)
 PATH_BATCH = 16
-#: Point-plane tests in one matrix product of ``_inside`` (bounds its memory to a few megabytes)
+#: Point-plane tests in one matrix product of ``_inside``: a few megabytes, where a path's thousands of
+#: points against a knife's 1,400 planes at once would allocate hundreds and run slower
 PLANE_TESTS = 400_000
 
 
@@ -31,10 +32,11 @@ class GenerationArmPlanner(ArmPlanner):
 
     def __init__(self, env, config: PlanningConfig | None = None) -> None:
         super().__init__(env, config or PlanningConfig(check_arm_links=True))
-        self._hull_normals = np.zeros((3, 0))  #: (3, H * F): every hull's F face normals, padded with zeros
-        self._hull_offsets = np.zeros(0)  #: (H * F,): their offsets plus the margin, the padding's +inf (always inside)
-        self._hull_centres = np.zeros((0, 3))  #: (H, 3) bounding spheres, their radii grown by the margin
-        self._hull_reach_sq = np.zeros(0)
+        #: per hull: its distinct face normals (3, F) and their offsets grown by the margin (F,)
+        self._hull_planes: list[tuple[np.ndarray, np.ndarray]] = []
+        self._hull_centres = np.zeros((0, 3))  #: (H, 3) bounding spheres' centres, and squared radii grown
+        self._hull_reach_sq = np.zeros(0)  #: by the margin
+        self._hull_centres_sq = np.zeros(0)
         self._links: list[tuple[int, np.ndarray, np.ndarray, float]] | None = None
 
     def attach(self, hulls: list[trimesh.Trimesh], tcp_to_object: np.ndarray) -> None:
@@ -49,34 +51,28 @@ class GenerationArmPlanner(ArmPlanner):
             centre = vertices.mean(axis=0)
             centres.append(centre)
             reach.append((float(np.linalg.norm(vertices - centre, axis=1).max()) + margin) ** 2)
-        faces = max((len(p) for p in planes), default=0)
-        stacked = np.zeros((len(planes), faces, 4))
-        stacked[:, :, 3] = np.inf
-        for k, p in enumerate(planes):
-            stacked[k, : len(p)] = p
-        self._hull_normals = np.ascontiguousarray(stacked[:, :, :3].reshape(-1, 3).T)
-        self._hull_offsets = stacked[:, :, 3].reshape(-1) + margin
+        self._hull_planes = [(np.ascontiguousarray(p[:, :3].T), p[:, 3] + margin) for p in planes]
         self._hull_centres = np.asarray(centres).reshape(-1, 3)
         self._hull_reach_sq = np.asarray(reach)
+        self._hull_centres_sq = np.einsum("ij,ij->i", self._hull_centres, self._hull_centres)
 
     def _inside(self, local: np.ndarray) -> bool:
         """Whether any point (object frame) lies inside a hull grown by the point radius: within the hull's
-        bounding sphere and on the inner side of (or within the margin of) each of its face planes."""
-        centres = self._hull_centres
-        if not len(centres) or not len(local):
+        bounding sphere and on the inner side of (or within the margin of) each of its face planes. The
+        spheres are tested for every point and hull in one matrix product, the planes only for the hulls
+        some point is near (a saw's teeth: dozens of small hulls, most far from any point)."""
+        if not len(self._hull_planes) or not len(local):
             return False
-        gap = local[:, None, :] - centres[None]
-        near = np.einsum("nhk,nhk->nh", gap, gap) < self._hull_reach_sq  # (N, H)
-        rows = near.any(axis=1)
-        if not rows.any():
-            return False
-        points, near = local[rows], near[rows]
-        chunk = max(1, PLANE_TESTS // self._hull_normals.shape[1])
-        for first in range(0, len(points), chunk):
-            block = points[first: first + chunk]
-            within = (block @ self._hull_normals <= self._hull_offsets).reshape(len(block), len(centres), -1)
-            if np.any(within.all(axis=2) & near[first: first + chunk]):
-                return True
+        squared = (np.einsum("ij,ij->i", local, local)[:, None] - 2.0 * (local @ self._hull_centres.T)
+                   + self._hull_centres_sq[None])
+        near = squared < self._hull_reach_sq  # (N, H)
+        for h in np.flatnonzero(near.any(axis=0)):
+            normals, offsets = self._hull_planes[h]
+            points = local[near[:, h]]
+            block = max(1, PLANE_TESTS // len(offsets))  # cache-sized products, and out at the first hit
+            for first in range(0, len(points), block):
+                if np.any(np.all(points[first: first + block] @ normals <= offsets, axis=1)):
+                    return True
         return False
 
     def attached_collides(self, arm_q: np.ndarray) -> bool:
