@@ -78,14 +78,11 @@ class GenerationArmPlanner(ArmPlanner):
     def attached_collides(self, arm_q: np.ndarray) -> bool:
         if not self.attached:
             return False
-        obj = self.fk(arm_q) @ self._tcp_to_object
-        margin = self.config.point_radius_m
-        if self._tree is not None:
-            centre = obj[:3, :3] @ self._attached_center + obj[:3, 3]
-            near = self._tree.query_ball_point(centre, self._attached_radius + margin)
-            if near and self._inside((self.obstacles[near] - obj[:3, 3]) @ obj[:3, :3]):
-                return True
-        return self.config.check_arm_links and self._hits_arm(arm_q, obj)
+        obj = self._object_pose_at(np.asarray(arm_q, dtype=float))
+        near = self._obstacles_near(obj)
+        if near is not None and self._inside(near):
+            return True
+        return self.config.check_arm_links and any(self._inside(points) for points in self._links_near(obj))
 
     def attached_collides_any(self, arm_qs) -> bool:
         """``attached_collides`` over a path's configurations at once: their object poses, the obstacle
@@ -100,31 +97,49 @@ class GenerationArmPlanner(ArmPlanner):
 
     def _near_points(self, arm_qs: list[np.ndarray]) -> np.ndarray:
         """Every point that could be inside the held object at one of ``arm_qs``, each in the object's
-        frame at its configuration: the obstacle points in its bounding sphere, and (``check_arm_links``)
-        the surface points of each arm link whose bounding sphere reaches it."""
-        self._ensure_links()
-        margin = self.config.point_radius_m
-        model = self.planner.pinocchio_model
-        move_group = self.planner.move_group_link_id
+        frame at its configuration: ``_obstacles_near`` and (``check_arm_links``) ``_links_near``."""
         parts = []
         for arm_q in arm_qs:
-            model.compute_forward_kinematics(self.planner.pad_qpos(arm_q))
-            obj = self._base @ pose7_matrix(model.get_link_pose(move_group)) @ self._tcp_to_object
-            rotation, origin = obj[:3, :3], obj[:3, 3]
-            obj_centre = rotation @ self._attached_center + origin
-            if self._tree is not None:
-                near = self._tree.query_ball_point(obj_centre, self._attached_radius + margin)
-                if near:
-                    parts.append((self.obstacles[near] - origin) @ rotation)
-            if not self.config.check_arm_links:
-                continue
-            for index, points, centre, radius in self._links:
-                link = self._robot_base @ pose7_matrix(model.get_link_pose(index))
-                reach = radius + self._attached_radius + margin
-                if np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre) > reach:
-                    continue
-                parts.append((points @ link[:3, :3].T + link[:3, 3] - origin) @ rotation)
+            obj = self._object_pose_at(arm_q)
+            near = self._obstacles_near(obj)
+            if near is not None:
+                parts.append(near)
+            if self.config.check_arm_links:
+                parts.extend(self._links_near(obj))
         return np.vstack(parts) if parts else np.zeros((0, 3))
+
+    def _object_pose_at(self, arm_q: np.ndarray) -> np.ndarray:
+        """The held object's world pose at ``arm_q``, with the model's forward kinematics left at ``arm_q``
+        for ``_links_near`` (the TCP pose as ``fk`` computes it)."""
+        model = self.planner.pinocchio_model
+        model.compute_forward_kinematics(self.planner.pad_qpos(np.array(arm_q, dtype=float)))
+        return self._base @ pose7_matrix(model.get_link_pose(self.planner.move_group_link_id)) @ self._tcp_to_object
+
+    def _obstacles_near(self, obj: np.ndarray) -> np.ndarray | None:
+        """The obstacle points within the held object's bounding sphere at pose ``obj``, in its frame; None
+        when there are none."""
+        if self._tree is None:
+            return None
+        rotation, origin = obj[:3, :3], obj[:3, 3]
+        near = self._tree.query_ball_point(rotation @ self._attached_center + origin,
+                                           self._attached_radius + self.config.point_radius_m)
+        return (self.obstacles[near] - origin) @ rotation if near else None
+
+    def _links_near(self, obj: np.ndarray):
+        """Yields, in the held object's frame at pose ``obj``, the surface points of each arm link (base to
+        wrist; the hand and fingers hold the object) whose bounding sphere reaches it, at the configuration
+        the model's forward kinematics was last computed for (``_object_pose_at``)."""
+        self._ensure_links()
+        model = self.planner.pinocchio_model
+        rotation, origin = obj[:3, :3], obj[:3, 3]
+        obj_centre = rotation @ self._attached_center + origin
+        margin = self.config.point_radius_m
+        for index, points, centre, radius in self._links:
+            link = self._robot_base @ pose7_matrix(model.get_link_pose(index))
+            reach = radius + self._attached_radius + margin
+            if np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre) > reach:
+                continue
+            yield (points @ link[:3, :3].T + link[:3, 3] - origin) @ rotation
 
     def _ensure_links(self) -> None:
         """The arm links' surface points (built on first use)."""
@@ -143,23 +158,6 @@ class GenerationArmPlanner(ArmPlanner):
                 self._links.append((self.planner.link_name_2_idx[link.get_name()], points, centre,
                                     float(np.linalg.norm(points - centre, axis=1).max())))
         self._robot_base = actor_matrix(self.env.agent.robot)
-
-    def _hits_arm(self, arm_q: np.ndarray, obj: np.ndarray) -> bool:
-        """Whether an arm link's surface (base to wrist; the hand and fingers hold the object) is inside it."""
-        self._ensure_links()
-        model = self.planner.pinocchio_model
-        model.compute_forward_kinematics(self.planner.pad_qpos(np.array(arm_q, dtype=float)))
-        obj_centre = obj[:3, :3] @ self._attached_center + obj[:3, 3]
-        margin = self.config.point_radius_m
-        for index, points, centre, radius in self._links:
-            link = self._robot_base @ pose7_matrix(model.get_link_pose(index))
-            reach = radius + self._attached_radius + margin
-            if np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre) > reach:
-                continue
-            world = points @ link[:3, :3].T + link[:3, 3]
-            if self._inside((world - obj[:3, 3]) @ obj[:3, :3]):
-                return True
-        return False
 
 
 def pose7_matrix(pq) -> np.ndarray:

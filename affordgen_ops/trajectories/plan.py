@@ -461,11 +461,11 @@ class EpisodePlanner:
 
     def _checked_slerp(self, start_q: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Spherical-linear interpolation of the TCP pose, kept only if every waypoint is reachable and free."""
+        from affordgen_ops.experts.planning import pose7s
+
         p = self.planner
         distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
         poses = slerp_poses(start, goal, int(np.ceil(distance * self.config.slerp_waypoints_per_m)) + 8)
-        from affordgen_ops.experts.planning import pose7s
-
         q = np.asarray(start_q, dtype=float)
         arms = [q[self.arm_idx]]
         for pose, pose_7 in zip(poses[1:], pose7s(poses[1:]), strict=True):

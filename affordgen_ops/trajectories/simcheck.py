@@ -274,7 +274,6 @@ class _Run:
         self.env = env
         self.u = env.unwrapped
         self.lead_s = lead_s
-        self.fast = fast
         self.recorder = Recorder(env, capacity, fast)
         self.drive = DirectDrive(env) if fast and DirectDrive.applies(env) else None
         self.segments: list[PlannedSegment] = []
