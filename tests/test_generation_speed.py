@@ -73,7 +73,8 @@ def test_direct_drive_steps_a_pour_as_maniskill_does(tmp_path: Path):
 @pytest.mark.sim
 def test_the_batched_held_object_check_answers_as_one_by_one(tmp_path: Path):
     """A held mug checked against the scene's points and the arm's links a whole path at a time gives,
-    path by path, the answer of checking each configuration alone; and the base transform computed once
+    path by path, the answer of checking each configuration alone; the box bounding the grown hulls drops
+    no point the sphere-and-planes rule finds inside; and the base transform computed once
     gives mplib's goal in the base frame bit for bit."""
     import trimesh
 
@@ -104,6 +105,13 @@ def test_the_batched_held_object_check_answers_as_one_by_one(tmp_path: Path):
             assert batched == any(planner.attached_collides(q) for q in path)
             answers.append(batched)
         assert any(answers) and not all(answers)  # both answers were exercised
+        centre = np.vstack([h.vertices for h in hulls]).mean(axis=0)
+        points = centre + rng.uniform(-0.12, 0.12, size=(3000, 3))
+        inside = [any(np.sum((q - c) ** 2) < r and np.all(q @ n <= d) for (n, d), c, r in
+                      zip(planner._hull_planes, planner._hull_centres, planner._hull_reach_sq, strict=True))
+                  for q in points]  # the rule itself, point by point, without the bounding box
+        assert 50 < sum(inside) < 2950
+        assert [planner._inside(q[None]) for q in points] == inside
         for _ in range(5):
             target = planner.fk(np.clip(REST_QPOS[:7] + rng.normal(scale=0.3, size=7), lo, hi))
             np.testing.assert_array_equal(planner._goal_wrt_base(pose7(target)),

@@ -66,6 +66,19 @@ def test_the_same_mesh_in_another_folder_reads_the_collision_cache(tmp_path: Pat
     assert not list(collision_cache.rglob("*.tmp*")), "an atomic write left a temporary file"
 
 
+def test_a_settings_own_hulls_win_over_an_accepted_copy_next_to_the_mesh(tmp_path: Path):
+    """A measurement with the earlier settings (``AFFORDGEN_DECOMPOSITION=legacy``) leaves its hulls next to
+    the mesh; the next run with the fast settings, which accept those but have their own in the collision
+    cache, gets its own."""
+    mesh_path = fixture_asset("mug", tmp_path, FAST).mesh_path
+    own, _ = convex_parts(mesh_path, FAST_DECOMPOSITION)
+    own_bytes = own.read_bytes()
+    convex_parts(mesh_path, LEGACY_DECOMPOSITION)  # the measurement's copy now lies next to the mesh
+    assert b"mcts_iterations=150" in cache_path(mesh_path).read_bytes()[:600]
+    path, _ = convex_parts(mesh_path, FAST_DECOMPOSITION)
+    assert path.read_bytes() == own_bytes
+
+
 def _decompose_in_child(mesh: str, cache: str) -> int:
     """In a fresh process: the hulls of ``mesh``; returns how many CoACD runs this process made."""
     import os

@@ -50,6 +50,16 @@ DEFAULT_PLANNING = PlanningConfig()
 EXPERT_PLANNING = PlanningConfig(check_arm_links=True)
 #: Links whose surfaces must stay out of a grasped object (the hand and fingers are meant to touch it).
 ARM_LINKS = tuple(f"panda_link{i}" for i in range(8))
+#: Configurations of a checked joint path tested together (``ArmPlanner._path_in_collision``)
+COLLISION_BATCH = 16
+
+
+def coarse_to_fine(n: int) -> np.ndarray:
+    """The indices ``0 .. n-1`` of a path's configurations, coarse to fine: the middle first, then the
+    quarters, then the eighths (by the largest power of two dividing ``index + 1``), so that a prefix of
+    any length is spread along the whole path."""
+    place = np.arange(1, n + 1)
+    return np.argsort(-(place & -place), kind="stable")
 
 
 def _pose7_matrix(pq) -> np.ndarray:
@@ -286,17 +296,24 @@ class ArmPlanner:
         return use_env and self.attached_collides(arm_q)
 
     def _path_in_collision(self, arm_qs, use_env: bool) -> bool:
-        """Whether any of the configurations ``arm_qs`` collides: the robot and the point cloud for each
-        (mplib), then the held object for all of them at once (``attached_collides_any``). The same answer
-        as ``_in_collision`` on each in turn."""
+        """Whether any of the configurations ``arm_qs`` collides: the robot and the point cloud (mplib), then
+        the held object (``attached_collides_any``), ``COLLISION_BATCH`` configurations at a time in
+        coarse-to-fine order along the path. The same answer as ``_in_collision`` on each in turn; the order
+        only finds a collision sooner: a blocked joint line (most of a shortcut's tries) is usually blocked
+        over a stretch, which the first, evenly spread batch already meets."""
         world = self.planner.planning_world
         world.set_use_point_cloud(use_env and len(self.obstacles) > 0)
         world.set_use_attach(False)
-        for arm_q in arm_qs:
-            world.set_qpos_all(arm_q)
-            if world.collide():
+        ordered = [arm_qs[k] for k in coarse_to_fine(len(arm_qs))]
+        for first in range(0, len(ordered), COLLISION_BATCH):
+            batch = ordered[first: first + COLLISION_BATCH]
+            for arm_q in batch:
+                world.set_qpos_all(arm_q)
+                if world.collide():
+                    return True
+            if use_env and self.attached_collides_any(batch):
                 return True
-        return use_env and self.attached_collides_any(arm_qs)
+        return False
 
     def attached_collides_any(self, arm_qs) -> bool:
         """Whether the held object collides at any of ``arm_qs`` (a planner may batch the test)."""
@@ -512,7 +529,8 @@ class ArmPlanner:
         if result["status"] != "Success":
             return None
         path = np.asarray(result["position"], dtype=float)
-        if use_env and self.attached and self.attached_collides_any(path[::2]):
+        checked = path[::2]
+        if use_env and self.attached and self.attached_collides_any(checked[coarse_to_fine(len(checked))]):
             return None
         return path
 

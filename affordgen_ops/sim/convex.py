@@ -71,7 +71,7 @@ import logging
 import os
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -206,10 +206,21 @@ def _read_cache(path: Path, header: str) -> list[trimesh.Trimesh] | None:
 
 
 def _split_hulls(path: Path) -> list[trimesh.Trimesh]:
-    """Hulls stored one after another in one PLY: each is its own connected vertex set."""
+    """Hulls stored one after another in one PLY: each is its own connected vertex set.
+
+    Parsed once per file version in a process (``_parsed_hulls``): every episode's scene loads its object
+    again, and parsing and splitting a mug's PLY took 50 ms of an episode's 1-2 s. The hulls are shared, so
+    a caller that transforms them copies them first (as ``baselines.meshes`` does)."""
+    stat = Path(path).stat()
+    return list(_parsed_hulls(str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size, stat.st_ino))
+
+
+@lru_cache(maxsize=32)
+def _parsed_hulls(path: str, mtime_ns: int, size: int, inode: int) -> tuple[trimesh.Trimesh, ...]:
+    """``_split_hulls``' parse, keyed by the file's version (an atomic rewrite is a new inode)."""
     mesh = trimesh.load(path, force="mesh", process=False)
     parts = mesh.split(only_watertight=False)
-    return [trimesh.Trimesh(p.vertices, p.faces, process=True) for p in parts if len(p.faces) >= 4]
+    return tuple(trimesh.Trimesh(p.vertices, p.faces, process=True) for p in parts if len(p.faces) >= 4)
 
 
 def _header_line(path: Path) -> bytes:
@@ -358,19 +369,16 @@ def _locked(path: Path) -> Iterator[None]:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
-def _found(mesh_hash: str, config: DecompositionConfig, out: Path) -> bytes | None:
-    """The PLY bytes of a decomposition of the mesh already made with ``config`` or a setting it accepts:
-    next to the mesh (``out``), in the collision cache or among the shipped files; None when none is."""
+def _found(mesh_hash: str, config: DecompositionConfig, out: Path) -> tuple[bytes, Path] | None:
+    """The PLY bytes of a decomposition of the mesh already made, and the file they came from: ``config``'s
+    own first, wherever it is (next to the mesh, ``out``; the collision cache; the shipped files), then a
+    setting it accepts in the same order. None when none is. Own hulls first: a copy next to the mesh left
+    by an ``AFFORDGEN_DECOMPOSITION=legacy`` run must not stand in for the default's hulls ever after."""
     for accepted in config.accepted():
         header = accepted.header(mesh_hash)
-        if _has_header(out, header):
-            return out.read_bytes()
-        central = content_cache_path(header)
-        if _has_header(central, header):
-            return central.read_bytes()
-        shipped = _shipped_decomposition(header)
-        if shipped is not None:
-            return shipped.read_bytes()
+        for candidate in (out, content_cache_path(header), _shipped_decomposition(header)):
+            if candidate is not None and _has_header(candidate, header):
+                return candidate.read_bytes(), candidate
     return None
 
 
@@ -389,19 +397,21 @@ def convex_parts(
     mesh_hash = sha256_file(mesh_path)
     out = cache_path(mesh_path)
     header = config.header(mesh_hash)
-    if any(_has_header(out, c.header(mesh_hash)) for c in config.accepted()):
+    if _has_header(out, header):
         hulls = _split_hulls(out)
         if hulls:
             return out, hulls
-    data = _found(mesh_hash, config, out)
-    if data is None:
+    found = _found(mesh_hash, config, out)
+    if found is None:
         central = content_cache_path(header)
         with _locked(central):
-            data = _found(mesh_hash, config, out)  # another process may have made it while this one waited
-            if data is None:
-                data = _decomposition_bytes(mesh_path, config, header)
-                write_bytes_atomic(central, data)
-    write_bytes_atomic(out, data)
+            found = _found(mesh_hash, config, out)  # another process may have made it while this one waited
+            if found is None:
+                found = _decomposition_bytes(mesh_path, config, header), central
+                write_bytes_atomic(central, found[0])
+    data, source = found
+    if source != out:
+        write_bytes_atomic(out, data)
     return out, _split_hulls(out)
 
 

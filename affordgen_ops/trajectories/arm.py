@@ -37,7 +37,14 @@ class GenerationArmPlanner(ArmPlanner):
         self._hull_centres = np.zeros((0, 3))  #: (H, 3) bounding spheres' centres, and squared radii grown
         self._hull_reach_sq = np.zeros(0)  #: by the margin
         self._hull_centres_sq = np.zeros(0)
+        self._box_lo = np.zeros(3)  #: the box bounding every grown hull (``_grown_hull_box``), object frame
+        self._box_hi = np.zeros(3)
         self._links: list[tuple[int, np.ndarray, np.ndarray, float]] | None = None
+        self._obstacles_sq = np.zeros(0)  #: each obstacle point's squared norm (``_near_points``)
+
+    def set_obstacles(self, points: np.ndarray) -> None:
+        super().set_obstacles(points)
+        self._obstacles_sq = np.einsum("ij,ij->i", self.obstacles, self.obstacles)
 
     def attach(self, hulls: list[trimesh.Trimesh], tcp_to_object: np.ndarray) -> None:
         super().attach(hulls, tcp_to_object)
@@ -55,13 +62,23 @@ class GenerationArmPlanner(ArmPlanner):
         self._hull_centres = np.asarray(centres).reshape(-1, 3)
         self._hull_reach_sq = np.asarray(reach)
         self._hull_centres_sq = np.einsum("ij,ij->i", self._hull_centres, self._hull_centres)
+        boxes = [_grown_hull_box(normals.T, offsets, centre, np.sqrt(r))
+                 for (normals, offsets), centre, r in zip(self._hull_planes, centres, reach, strict=True)]
+        if boxes:
+            self._box_lo = np.min([lo for lo, _ in boxes], axis=0)
+            self._box_hi = np.max([hi for _, hi in boxes], axis=0)
 
     def _inside(self, local: np.ndarray) -> bool:
         """Whether any point (object frame) lies inside a hull grown by the point radius: within the hull's
         bounding sphere and on the inner side of (or within the margin of) each of its face planes. The
         spheres are tested for every point and hull in one matrix product, the planes only for the hulls
-        some point is near (a saw's teeth: dozens of small hulls, most far from any point)."""
+        some point is near (a saw's teeth: dozens of small hulls, most far from any point). Points outside
+        the box bounding every grown hull are dropped first (``_grown_hull_box``): the held object's bounding
+        sphere, which gathers the points, is mostly empty around a long, thin blade."""
         if not len(self._hull_planes) or not len(local):
+            return False
+        local = local[np.all((local >= self._box_lo) & (local <= self._box_hi), axis=1)]
+        if not len(local):
             return False
         squared = (np.einsum("ij,ij->i", local, local)[:, None] - 2.0 * (local @ self._hull_centres.T)
                    + self._hull_centres_sq[None])
@@ -97,15 +114,36 @@ class GenerationArmPlanner(ArmPlanner):
 
     def _near_points(self, arm_qs: list[np.ndarray]) -> np.ndarray:
         """Every point that could be inside the held object at one of ``arm_qs``, each in the object's
-        frame at its configuration: ``_obstacles_near`` and (``check_arm_links``) ``_links_near``."""
-        parts = []
+        frame at its configuration: the obstacle points within its bounding sphere and (``check_arm_links``)
+        the points of the arm links whose bounding spheres reach it, gathered as ``_obstacles_near`` and
+        ``_links_near`` gather them but for all the configurations at once (a KD-tree query and a dozen
+        small matrix products per configuration cost more than the test itself)."""
+        model = self.planner.pinocchio_model
+        if self.config.check_arm_links:
+            self._ensure_links()
+        links = self._links if self.config.check_arm_links else []
+        poses, link_poses = [], []
         for arm_q in arm_qs:
-            obj = self._object_pose_at(arm_q)
-            near = self._obstacles_near(obj)
-            if near is not None:
-                parts.append(near)
-            if self.config.check_arm_links:
-                parts.extend(self._links_near(obj))
+            poses.append(self._object_pose_at(arm_q))
+            link_poses.extend(model.get_link_pose(index) for index, *_ in links)
+        poses = np.asarray(poses).reshape(-1, 4, 4)
+        centres = poses[:, :3, :3] @ self._attached_center + poses[:, :3, 3]  # (B, 3) the object's spheres
+        parts = []
+        if self._tree is not None and len(poses):
+            reach = self._attached_radius + self.config.point_radius_m
+            squared = (self._obstacles_sq[:, None] - 2.0 * (self.obstacles @ centres.T)
+                       + np.einsum("ij,ij->i", centres, centres)[None])  # (N, B)
+            near = squared <= reach * reach
+            for b in np.flatnonzero(near.any(axis=0)):
+                parts.append((self.obstacles[near[:, b]] - poses[b, :3, 3]) @ poses[b, :3, :3])
+        if links and len(poses):
+            frames = (self._robot_base @ pose7_matrices(np.asarray(link_poses))).reshape(len(poses), len(links), 4, 4)
+            link_centres = np.einsum("blij,lj->bli", frames[..., :3, :3], self._link_centres) + frames[..., :3, 3]
+            apart = np.linalg.norm(link_centres - centres[:, None], axis=-1)  # (B, L)
+            reach = self._link_radii + self._attached_radius + self.config.point_radius_m
+            for b, k in np.argwhere(apart <= reach):
+                frame, rotation, origin = frames[b, k], poses[b, :3, :3], poses[b, :3, 3]
+                parts.append((links[k][1] @ frame[:3, :3].T + frame[:3, 3] - origin) @ rotation)
         return np.vstack(parts) if parts else np.zeros((0, 3))
 
     def _object_pose_at(self, arm_q: np.ndarray) -> np.ndarray:
@@ -158,6 +196,40 @@ class GenerationArmPlanner(ArmPlanner):
                 self._links.append((self.planner.link_name_2_idx[link.get_name()], points, centre,
                                     float(np.linalg.norm(points - centre, axis=1).max())))
         self._robot_base = actor_matrix(self.env.agent.robot)
+        self._link_centres = np.asarray([centre for _, _, centre, _ in self._links]).reshape(-1, 3)
+        self._link_radii = np.asarray([radius for *_, radius in self._links])
+
+
+def _grown_hull_box(normals: np.ndarray, offsets: np.ndarray, centre: np.ndarray,
+                    reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """The axis-aligned box (lo, hi) holding every point ``GenerationArmPlanner._inside`` can find inside one
+    hull: within ``reach`` of ``centre`` and on the inner side of each grown face plane (``normals`` (F, 3),
+    ``offsets`` (F,)). The sphere's box, cut to the grown polytope's where qhull can intersect its planes
+    (the hull's centre lies strictly inside them: they are grown by the margin); a little slack keeps qhull's
+    rounding from cutting a point on a face off."""
+    from scipy.spatial import HalfspaceIntersection, QhullError
+
+    lo, hi = centre - reach, centre + reach
+    try:
+        corners = HalfspaceIntersection(np.column_stack([normals, -offsets]), centre).intersections
+    except (QhullError, ValueError):
+        return lo, hi
+    slack = 1e-6
+    return np.maximum(lo, corners.min(axis=0) - slack), np.minimum(hi, corners.max(axis=0) + slack)
+
+
+def pose7_matrices(pq: np.ndarray) -> np.ndarray:
+    """``pose7_matrix`` of each row of ``pq`` (M, 7): (M, 4, 4), the same arithmetic elementwise."""
+    pq = np.asarray(pq, dtype=float).reshape(-1, 7)
+    x, y, z, w, i, j, k = pq.T
+    n = w * w + i * i + j * j + k * k
+    s = np.where(n > 0, 2.0 / np.where(n > 0, n, 1.0), 0.0)
+    out = np.zeros((len(pq), 4, 4))
+    out[:, 0] = np.stack([1 - s * (j * j + k * k), s * (i * j - k * w), s * (i * k + j * w), x], axis=1)
+    out[:, 1] = np.stack([s * (i * j + k * w), 1 - s * (i * i + k * k), s * (j * k - i * w), y], axis=1)
+    out[:, 2] = np.stack([s * (i * k - j * w), s * (j * k + i * w), 1 - s * (i * i + j * j), z], axis=1)
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def pose7_matrix(pq) -> np.ndarray:
