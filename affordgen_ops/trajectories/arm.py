@@ -141,7 +141,12 @@ class GenerationArmPlanner(ArmPlanner):
             link_centres = np.einsum("blij,lj->bli", frames[..., :3, :3], self._link_centres) + frames[..., :3, 3]
             apart = np.linalg.norm(link_centres - centres[:, None], axis=-1)  # (B, L)
             reach = self._link_radii + self._attached_radius + self.config.point_radius_m
-            for b, k in np.argwhere(apart <= reach):
+            # and the link's sphere meets the box of the grown hulls: no point of a link that misses it
+            # could pass ``_inside``'s box
+            local = np.einsum("blj,bji->bli", link_centres - poses[:, None, :3, 3], poses[:, :3, :3])
+            gap = np.maximum(np.maximum(self._box_lo - local, local - self._box_hi), 0.0)
+            meets = np.linalg.norm(gap, axis=-1) <= self._link_radii + 1e-6
+            for b, k in np.argwhere((apart <= reach) & meets):
                 frame, rotation, origin = frames[b, k], poses[b, :3, :3], poses[b, :3, 3]
                 parts.append((links[k][1] @ frame[:3, :3].T + frame[:3, 3] - origin) @ rotation)
         return np.vstack(parts) if parts else np.zeros((0, 3))
