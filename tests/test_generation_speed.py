@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from affordgen_ops.experts.planning import pose7, pose7s
+from affordgen_ops.experts.planning import coarse_to_fine, pose7, pose7s
 from affordgen_ops.sim.assets import fixture_asset
 from affordgen_ops.sim.convex import FAST_DECOMPOSITION
 
@@ -104,7 +104,12 @@ def test_the_batched_held_object_check_answers_as_one_by_one(tmp_path: Path):
             batched = planner.attached_collides_any(path)
             assert batched == any(planner.attached_collides(q) for q in path)
             answers.append(batched)
+            # the robot and the held object, coarse to fine and batched, as each configuration in turn
+            assert planner._path_in_collision(path, True) == any(planner._in_collision(q, True) for q in path)
         assert any(answers) and not all(answers)  # both answers were exercised
+        order = coarse_to_fine(100)
+        assert sorted(order.tolist()) == list(range(100)) and order[0] == 63  # a permutation, middle first
+        assert np.ptp(order[:16]) > 80  # its first batch spans the whole path
         centre = np.vstack([h.vertices for h in hulls]).mean(axis=0)
         points = centre + rng.uniform(-0.12, 0.12, size=(3000, 3))
         inside = [any(np.sum((q - c) ** 2) < r and np.all(q @ n <= d) for (n, d), c, r in
