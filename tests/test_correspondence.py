@@ -161,8 +161,26 @@ def test_same_input_same_output_and_disk_cache(mugs, mug_transfer) -> None:
                                 target_raw_to_canonical=TARGET_RAW_TO_CANONICAL)
     assert second.timings_s["source_s"] < first.timings_s["source_s"] + 5.0
     assert second.flip == first.flip
-    for name in first.keypoints:
-        np.testing.assert_allclose(second.keypoints[name].canonical, first.keypoints[name].canonical, atol=1e-3)
+    for name in first.keypoints:  # the same points, whether the first call filled the cache or read it
+        np.testing.assert_array_equal(second.keypoints[name].canonical, first.keypoints[name].canonical)
+
+
+def test_the_call_that_fills_the_source_cache_gives_what_later_calls_read(mugs, tmp_path, monkeypatch) -> None:
+    """The source's features are cached as float16. The call that computes them (an empty cache) matches
+    with those same values, so a cold cache and a warm one give the same points bit for bit: plans built on
+    them, and every simulated outcome after, do not depend on what ran first on the machine."""
+    source, target = mugs
+    features.bundled_state_dict()  # the converted weights, loaded once per process, stay loaded
+    monkeypatch.setenv("AFFORDGEN_CACHE", str(tmp_path))
+    clear_source_cache()
+    cold = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST,
+                              target_raw_to_canonical=TARGET_RAW_TO_CANONICAL)
+    assert list((tmp_path / "correspondence").glob("source_*.npz")), "the first call filled the cache"
+    clear_source_cache()
+    warm = transfer_keypoints(source.mesh, source.keypoints, target.mesh, FAST,
+                              target_raw_to_canonical=TARGET_RAW_TO_CANONICAL)
+    for name in cold.keypoints:
+        np.testing.assert_array_equal(warm.keypoints[name].canonical, cold.keypoints[name].canonical)
 
 
 def test_alignment_comes_from_the_tasks() -> None:

@@ -18,7 +18,7 @@ import trimesh
 from affordgen_ops.correspondence.config import CorrespondenceConfig, backend_for
 from affordgen_ops.correspondence.features import FeatureBackend, FeatureMaps, cache_dir
 from affordgen_ops.correspondence.flips import candidate_flips, candidate_transform
-from affordgen_ops.correspondence.views import PreparedViews, prepare_views
+from affordgen_ops.correspondence.views import PreparedViews, prepare_views, views_with_features
 from affordgen_ops.storage import write_bytes_atomic
 
 #: Bumped when what the source feature cache stores changes meaning.
@@ -85,6 +85,9 @@ def prepare_source(mesh: trimesh.Trimesh, keypoints: Mapping[str, np.ndarray], c
         flipped[flip] = prepare_views(flipped_mesh, backend, config, None if cached is None else cached[flip])
     if cache_file is not None and cached is None:
         _write_source_cache(cache_file, {f: p.native for f, p in flipped.items()})
+        # match with the features as the cache keeps them (float16): the run that fills the cache then gives,
+        # bit for bit, what every later run reading it gives (the same input, the same points)
+        flipped = {f: views_with_features(p.mesh, p.views, _as_stored(p.native), config) for f, p in flipped.items()}
     pick = np.random.default_rng(config.seed).choice(len(samples), min(config.object_points, len(samples)),
                                                       replace=False)
     prepared = PreparedSource(keypoints=kp, flipped=flipped, neighbours=neighbours, object_points=samples[pick],
@@ -117,6 +120,11 @@ def _read_source_cache(path: Path, flips: tuple[str, ...]) -> dict[str, FeatureM
                     for f in flips}
     except (OSError, KeyError, ValueError):  # a stale or partial file is simply recomputed
         return None
+
+
+def _as_stored(maps: FeatureMaps) -> FeatureMaps:
+    """``maps`` as ``_read_source_cache`` reads them back from ``_write_source_cache``'s float16."""
+    return FeatureMaps(maps.features.astype(np.float16).astype(np.float32), maps.stride)
 
 
 def _write_source_cache(path: Path, maps: dict[str, FeatureMaps]) -> None:
