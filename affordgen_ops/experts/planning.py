@@ -50,7 +50,8 @@ DEFAULT_PLANNING = PlanningConfig()
 EXPERT_PLANNING = PlanningConfig(check_arm_links=True)
 #: Links whose surfaces must stay out of a grasped object (the hand and fingers are meant to touch it).
 ARM_LINKS = tuple(f"panda_link{i}" for i in range(8))
-#: Configurations of a checked joint path tested together (``ArmPlanner._path_in_collision``)
+#: Configurations of a checked joint path tested together (``ArmPlanner._path_in_collision``; the held
+#: object's batched check too, where it bounds the stacked points' memory)
 COLLISION_BATCH = 16
 
 
@@ -62,8 +63,9 @@ def coarse_to_fine(n: int) -> np.ndarray:
     return np.argsort(-(place & -place), kind="stable")
 
 
-def _pose7_matrix(pq) -> np.ndarray:
-    """4x4 of [x, y, z, qw, qx, qy, qz], in plain numpy (called per link per checked configuration)."""
+def pose7_matrix(pq) -> np.ndarray:
+    """4x4 of [x, y, z, qw, qx, qy, qz] (mplib's and pinocchio's layout), in plain Python floats without
+    scipy's overhead: it is called for every link of every configuration a planner checks."""
     x, y, z, w, i, j, k = (float(v) for v in pq)
     n = w * w + i * i + j * j + k * k
     s = 2.0 / n if n > 0 else 0.0
@@ -75,6 +77,20 @@ def _pose7_matrix(pq) -> np.ndarray:
             [0.0, 0.0, 0.0, 1.0],
         ]
     )
+
+
+def pose7_matrices(pq: np.ndarray) -> np.ndarray:
+    """``pose7_matrix`` of each row of ``pq`` (M, 7): (M, 4, 4), the same arithmetic elementwise."""
+    pq = np.asarray(pq, dtype=float).reshape(-1, 7)
+    x, y, z, w, i, j, k = pq.T
+    n = w * w + i * i + j * j + k * k
+    s = np.where(n > 0, 2.0 / np.where(n > 0, n, 1.0), 0.0)
+    out = np.zeros((len(pq), 4, 4))
+    out[:, 0] = np.stack([1 - s * (j * j + k * k), s * (i * j - k * w), s * (i * k + j * w), x], axis=1)
+    out[:, 1] = np.stack([s * (i * j + k * w), 1 - s * (i * i + k * k), s * (j * k - i * w), y], axis=1)
+    out[:, 2] = np.stack([s * (i * k - j * w), s * (j * k + i * w), 1 - s * (i * i + j * j), z], axis=1)
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def pose7(matrix: np.ndarray) -> np.ndarray:
@@ -263,12 +279,12 @@ class ArmPlanner:
             self._arm_points = self._arm_link_points()
         model = self.planner.pinocchio_model
         model.compute_forward_kinematics(self.planner.pad_qpos(np.array(arm_q, dtype=float)))
-        tcp = self._base @ _pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
+        tcp = self._base @ pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
         obj = tcp @ self._tcp_to_object
         obj_centre = obj[:3, :3] @ self._attached_center + obj[:3, 3]
         margin = self.config.point_radius_m
         for index, points, centre, radius in self._arm_points:
-            link = self._base @ _pose7_matrix(model.get_link_pose(index))
+            link = self._base @ pose7_matrix(model.get_link_pose(index))
             if (
                 np.linalg.norm(link[:3, :3] @ centre + link[:3, 3] - obj_centre)
                 > radius + self._attached_radius + margin
@@ -284,7 +300,7 @@ class ArmPlanner:
         """World pose of the TCP at ``qpos`` (full 9-vector or 7 arm joints)."""
         model = self.planner.pinocchio_model
         model.compute_forward_kinematics(self.planner.pad_qpos(np.array(qpos, dtype=float)))
-        return self._base @ _pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
+        return self._base @ pose7_matrix(model.get_link_pose(self.planner.move_group_link_id))
 
     def _in_collision(self, arm_q: np.ndarray, use_env: bool) -> bool:
         world = self.planner.planning_world

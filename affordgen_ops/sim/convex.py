@@ -197,14 +197,6 @@ def _has_header(path: Path, header: str) -> bool:
     return f"comment {header}\n".encode() in head
 
 
-def _read_cache(path: Path, header: str) -> list[trimesh.Trimesh] | None:
-    """The cached hulls if ``path`` holds a decomposition made with ``header``, else ``None``."""
-    if not _has_header(path, header):
-        return None
-    hulls = _split_hulls(path)
-    return hulls or None
-
-
 def _split_hulls(path: Path) -> list[trimesh.Trimesh]:
     """Hulls stored one after another in one PLY: each is its own connected vertex set.
 

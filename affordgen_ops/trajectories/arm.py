@@ -17,11 +17,18 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from affordgen_ops.experts.planning import ARM_LINKS, ArmPlanner, PlanningConfig, collision_meshes, surface_points
+from affordgen_ops.experts.planning import (
+    ARM_LINKS,
+    COLLISION_BATCH,
+    ArmPlanner,
+    PlanningConfig,
+    collision_meshes,
+    pose7_matrices,
+    pose7_matrix,
+    surface_points,
+)
 
 LINK_POINT_SPACING_M = 0.015
-#: Configurations of a path whose points are tested together (bounds the stacked points' memory)
-PATH_BATCH = 16
 #: Point-plane tests in one matrix product of ``_inside``: a few megabytes, where a path's thousands of
 #: points against a knife's 1,400 planes at once would allocate hundreds and run slower
 PLANE_TESTS = 400_000
@@ -107,8 +114,8 @@ class GenerationArmPlanner(ArmPlanner):
         if not self.attached:
             return False
         arm_qs = [np.asarray(q, dtype=float) for q in arm_qs]
-        for first in range(0, len(arm_qs), PATH_BATCH):
-            if self._inside(self._near_points(arm_qs[first: first + PATH_BATCH])):
+        for first in range(0, len(arm_qs), COLLISION_BATCH):
+            if self._inside(self._near_points(arm_qs[first: first + COLLISION_BATCH])):
                 return True
         return False
 
@@ -221,31 +228,3 @@ def _grown_hull_box(normals: np.ndarray, offsets: np.ndarray, centre: np.ndarray
         return lo, hi
     slack = 1e-6
     return np.maximum(lo, corners.min(axis=0) - slack), np.minimum(hi, corners.max(axis=0) + slack)
-
-
-def pose7_matrices(pq: np.ndarray) -> np.ndarray:
-    """``pose7_matrix`` of each row of ``pq`` (M, 7): (M, 4, 4), the same arithmetic elementwise."""
-    pq = np.asarray(pq, dtype=float).reshape(-1, 7)
-    x, y, z, w, i, j, k = pq.T
-    n = w * w + i * i + j * j + k * k
-    s = np.where(n > 0, 2.0 / np.where(n > 0, n, 1.0), 0.0)
-    out = np.zeros((len(pq), 4, 4))
-    out[:, 0] = np.stack([1 - s * (j * j + k * k), s * (i * j - k * w), s * (i * k + j * w), x], axis=1)
-    out[:, 1] = np.stack([s * (i * j + k * w), 1 - s * (i * i + k * k), s * (j * k - i * w), y], axis=1)
-    out[:, 2] = np.stack([s * (i * k - j * w), s * (j * k + i * w), 1 - s * (i * i + j * j), z], axis=1)
-    out[:, 3, 3] = 1.0
-    return out
-
-
-def pose7_matrix(pq) -> np.ndarray:
-    """4x4 of [x, y, z, qw, qx, qy, qz] (mplib's and pinocchio's layout), without scipy's overhead: it is
-    called for every link of every configuration a planner checks."""
-    x, y, z, w, i, j, k = (float(v) for v in pq)
-    n = w * w + i * i + j * j + k * k
-    s = 2.0 / n if n > 0 else 0.0
-    return np.array([
-        [1 - s * (j * j + k * k), s * (i * j - k * w), s * (i * k + j * w), x],
-        [s * (i * j + k * w), 1 - s * (i * i + k * k), s * (j * k - i * w), y],
-        [s * (i * k - j * w), s * (j * k + i * w), 1 - s * (i * i + j * j), z],
-        [0.0, 0.0, 0.0, 1.0],
-    ])

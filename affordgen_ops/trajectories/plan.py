@@ -191,8 +191,8 @@ class EpisodePlan:
 def fast_fk(planner) -> Callable[[np.ndarray], np.ndarray]:
     """``arm_qpos -> 4x4`` world TCP pose, as ``ArmPlanner.fk`` but with the robot's base pose read once
     (the base never moves; reading it from the simulator is most of ``fk``'s time)."""
+    from affordgen_ops.experts.planning import pose7_matrix
     from affordgen_ops.sim.scene import actor_matrix
-    from affordgen_ops.trajectories.arm import pose7_matrix
 
     base = actor_matrix(planner.env.agent.robot)
     model = planner.planner.pinocchio_model
