@@ -68,7 +68,7 @@ def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, st
 
     from affordgen_ops.conventions import TASKS
     from affordgen_ops.sim.assets import generated_asset
-    from affordgen_ops.sim.convex import LEGACY_DECOMPOSITION, convex_parts, default_decomposition
+    from affordgen_ops.sim.convex import LEGACY_DECOMPOSITION, convex_parts, default_decomposition, watertight_file
     from affordgen_ops.trajectories.generate import GenerationSession, demos_of, target_asset
     from affordgen_ops.trajectories.targets import canonical_target, transferred_keypoints
     from benchmarks.generation_yield import REAL_DIR
@@ -94,7 +94,7 @@ def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, st
     _, hulls = convex_parts(asset.mesh_path, config)
     mesh = asset.load_mesh()
     row = {"category": category, "task": TASKS[task].name, "mesh": asset.name, "mode": mode, "setup_s": setup,
-           "settings": settings_name(config),
+           "settings": settings_name(config.for_mesh(watertight_file(asset.mesh_path))),
            "setup_cpu_s": cpu,
            "hulls": len(hulls), "faces": len(mesh.faces), "mesh_file": str(asset.mesh_path)}
     if "handle_hole" in asset.keypoints:
@@ -113,13 +113,16 @@ def measure(category: str, mesh: int | str, mode: str, work: str, cache: str, st
 
 
 def settings_name(config: DecompositionConfig) -> str:
-    """A decomposition's settings in a few words: "earlier", "fast", or triangles / resolution / iterations."""
+    """A decomposition's settings as they ran (``for_mesh``) in a few words: "earlier", "fast", or
+    triangles / resolution / iterations."""
     from affordgen_ops.sim.convex import FAST_DECOMPOSITION, LEGACY_DECOMPOSITION
 
     if config == LEGACY_DECOMPOSITION:
         return "earlier"
-    if config == FAST_DECOMPOSITION:
+    if config == FAST_DECOMPOSITION.for_mesh(True):
         return "fast"
+    if config == FAST_DECOMPOSITION.for_mesh(False):
+        return f"fast, open shell: look-ahead {config.mcts_max_depth}"
     faces = f"{config.simplify_faces} triangles" if config.simplify_faces else "all triangles"
     parts = ", parts apart" if config.split_parts else ""
     return f"{faces}, resolution {config.resolution}, {config.mcts_iterations} iterations{parts}"

@@ -25,6 +25,7 @@ from affordgen_ops.sim.convex import (
     convex_parts,
     default_decomposition,
     simplified,
+    watertight_file,
 )
 
 FAST = DecompositionConfig(resolution=500, mcts_iterations=30, max_convex_hull=16)
@@ -144,6 +145,31 @@ def test_settings_without_simplification_keep_the_old_header():
     assert FAST_DECOMPOSITION.accepted() == (FAST_DECOMPOSITION, LEGACY_DECOMPOSITION)
     assert TEAPOT_DECOMPOSITION.accepted() == (TEAPOT_DECOMPOSITION, LEGACY_DECOMPOSITION)
     assert FAST.accepted() == (FAST,)
+
+
+def test_an_open_shell_is_searched_one_cut_shallower_and_a_watertight_mesh_as_before(tmp_path: Path):
+    """The fast settings' CoACD look-ahead is 2 on a mesh that is not watertight (a thin open shell: real
+    mug_a, 107 hulls, 17-20 s at depth 3) and CoACD's 3 on a watertight one, whose header -- the cache key
+    of every generated mug's and bag's hulls -- is the one of before the field existed."""
+    open_mug = tmp_path / "open" / "mesh.obj"
+    open_mug.parent.mkdir()
+    shutil.copyfile(REPO / "data" / "real_meshes" / "mug_a.obj", open_mug)
+    closed_mug = fixture_asset("mug", tmp_path / "closed", FAST).mesh_path
+    assert not watertight_file(open_mug) and watertight_file(closed_mug)
+
+    assert FAST_DECOMPOSITION.for_mesh(False).mcts_max_depth == 2
+    assert FAST_DECOMPOSITION.for_mesh(True).header("abc") == (
+        "affordgen-coacd mesh_sha256=abc, max_convex_hull=-1, mcts_iterations=30, preprocess_mode=off, "
+        "resolution=500, seed=0, simplify_faces=1500, threshold=0.05")
+    resolved = FAST_DECOMPOSITION.for_mesh(False)
+    assert resolved.for_mesh(True) == resolved.for_mesh(False) == resolved  # resolved once and for all
+    assert resolved.accepted() == (resolved, LEGACY_DECOMPOSITION)
+
+    path, hulls = convex_parts(open_mug, FAST_DECOMPOSITION)
+    header = path.read_bytes()[:600]
+    assert b"mcts_max_depth=2" in header and b"open_shell_max_depth" not in header and len(hulls) > 10
+    path, _ = convex_parts(closed_mug, FAST_DECOMPOSITION)
+    assert b"mcts_max_depth" not in path.read_bytes()[:600]
 
 
 def test_each_category_gets_its_default(monkeypatch):

@@ -61,6 +61,14 @@ a teapot, whose body the pour never enters, and wrong for a mug, whose cavity ho
 mug-pour: so the split is the teapot's setting only. Generated meshes are one part each (the generators'
 solids are unions) and decompose exactly as before; a mesh of more than ``MAX_SEPARATE_PARTS`` pieces
 (the real mugs and knives: 84-313 fragments) is triangle soup and is decomposed whole.
+
+A thin open shell (``open_shell_max_depth``, the fast settings'). The real mug_a, 518 triangles of an open
+surface, took 17-20 s: CoACD cuts a shell with no thickness into ~100 hulls, and each cut's tree search
+plays three further cuts out below it. With the search one cut shallower it takes 5.8 s (91 hulls, the
+handle's hole as open) and hangs 5/5 instead of 3/5; on every mug the shallower search narrowed a generated
+mug's hole and hung 3 fewer of 60, so it applies to a mesh that is not watertight only. ``for_mesh``
+resolves the depth per mesh, before the header is written: a watertight mesh -- every generated one --
+keeps the header and cached hulls of before.
 """
 
 from __future__ import annotations
@@ -70,7 +78,7 @@ import hashlib
 import logging
 import os
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import cache, lru_cache
 from pathlib import Path
 
@@ -81,8 +89,8 @@ from affordgen_ops.errors import MeshInputError
 from affordgen_ops.storage import sha256_file, write_bytes_atomic
 
 CACHE_SUFFIX = ".coacd.ply"
-#: ``DecompositionConfig`` fields left out of the header while off (they came after the shipped files)
-_NAMED_WHEN_ON = ("simplify_faces", "split_parts")
+#: ``DecompositionConfig`` fields left out of the header at these values (they came after the shipped files)
+_LEFT_OUT_AT = {"simplify_faces": 0, "split_parts": False, "mcts_max_depth": 3, "open_shell_max_depth": 0}
 #: ``split_parts`` decomposes a mesh of at most this many separate parts part by part; a mesh in more
 #: pieces is triangle soup (a scanned or exported real mesh), decomposed whole as before
 MAX_SEPARATE_PARTS = 16
@@ -118,13 +126,25 @@ class DecompositionConfig:
     simplify_faces: int = 0
     #: a mesh of a few separate parts (``MAX_SEPARATE_PARTS``) is decomposed part by part (``decompose``)
     split_parts: bool = False
+    #: CoACD's look-ahead: the cuts its tree search plays out below each cut it chooses (CoACD's default)
+    mcts_max_depth: int = 3
+    #: the look-ahead for a mesh that is not watertight (a thin open shell); 0: ``mcts_max_depth``
+    open_shell_max_depth: int = 0
 
     def header(self, mesh_hash: str) -> str:
-        """The cache files' header line. ``simplify_faces`` and ``split_parts`` are named only when on, so
-        that settings without them keep the header (and the shipped files) of before they existed."""
-        params = {k: v for k, v in asdict(self).items() if not (k in _NAMED_WHEN_ON and not v)}
+        """The cache files' header line. The fields added after the shipped files are named only away
+        from their defaults (``_LEFT_OUT_AT``), so that settings without them keep the header (and the
+        shipped files) of before they existed. Call it on ``for_mesh``'s settings: the ones that ran."""
+        params = {k: v for k, v in asdict(self).items() if not (k in _LEFT_OUT_AT and v == _LEFT_OUT_AT[k])}
         text = ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
         return f"affordgen-coacd mesh_sha256={mesh_hash}, {text}"
+
+    def for_mesh(self, watertight: bool) -> DecompositionConfig:
+        """The settings as they apply to a watertight mesh or an open one: ``open_shell_max_depth``
+        resolved into ``mcts_max_depth``. A watertight mesh's are those of before the field existed, so its
+        cached hulls stay valid; idempotent."""
+        open_depth = self.open_shell_max_depth if not watertight else 0
+        return replace(self, mcts_max_depth=open_depth or self.mcts_max_depth, open_shell_max_depth=0)
 
     def accepted(self) -> tuple[DecompositionConfig, ...]:
         """The settings whose hulls stand for this one's: itself, and for a category's coarser default (the
@@ -136,8 +156,10 @@ class DecompositionConfig:
 #: The earlier settings (the shipped decompositions' header), and still the default of ``convex_parts``
 #: and of the categories not yet measured with the fast ones: 3-5x slower on a new mesh.
 LEGACY_DECOMPOSITION = DecompositionConfig()
-#: Simplified to 1500 triangles, then CoACD at resolution 500 with 30 iterations.
-FAST_DECOMPOSITION = DecompositionConfig(resolution=500, mcts_iterations=30, simplify_faces=1500)
+#: Simplified to 1500 triangles, then CoACD at resolution 500 with 30 iterations; a mesh that is not
+#: watertight (a thin open shell) with the search one cut shallower (module docstring: real mug_a).
+FAST_DECOMPOSITION = DecompositionConfig(resolution=500, mcts_iterations=30, simplify_faces=1500,
+                                         open_shell_max_depth=2)
 #: A teapot's: simplified to 1500 triangles and 30 iterations as the fast settings, CoACD's sampling at the
 #: earlier resolution 2000 (the same CPU time: the iterations set it): the pour's first grasps held as
 #: often as with the earlier hulls (module docstring).
@@ -150,7 +172,9 @@ FAST_CATEGORIES = frozenset({"mug", "handbag"})
 #: Categories with settings of their own, measured on their task (the teapot: ``TEAPOT_DECOMPOSITION``).
 CATEGORY_DECOMPOSITIONS = {"teapot": TEAPOT_DECOMPOSITION}
 #: The defaults coarser than the earlier settings: they take the shipped (earlier) hulls of a bundled mesh.
-_ACCEPTS_LEGACY = frozenset({FAST_DECOMPOSITION, *CATEGORY_DECOMPOSITIONS.values()})
+#: (As given and as ``for_mesh`` resolves them for a watertight mesh and an open one.)
+_ACCEPTS_LEGACY = frozenset(resolved for config in (FAST_DECOMPOSITION, *CATEGORY_DECOMPOSITIONS.values())
+                            for resolved in (config, config.for_mesh(True), config.for_mesh(False)))
 
 
 def default_decomposition(category: str) -> DecompositionConfig:
@@ -256,6 +280,7 @@ def decompose(mesh: trimesh.Trimesh, config: DecompositionConfig = DEFAULT_DECOM
     is scaled by the mesh's diagonal over the part's). The Utah teapot's body, lid, spout and handle: its
     body one hull, the three others CoACD's, in a twelfth of the CPU time of one CoACD run on the whole.
     """
+    config = config.for_mesh(mesh.is_watertight)
     parts = separate_parts(mesh) if config.split_parts else [mesh]
     if len(parts) == 1:
         return _coacd(simplified(mesh, config.simplify_faces), config, config.threshold)
@@ -337,6 +362,7 @@ def _coacd(mesh: trimesh.Trimesh, config: DecompositionConfig, threshold: float)
         preprocess_mode=config.preprocess_mode,
         resolution=config.resolution,
         mcts_iterations=config.mcts_iterations,
+        mcts_max_depth=config.mcts_max_depth,
         seed=config.seed,
     )
     hulls = [trimesh.Trimesh(v, f, process=True).convex_hull for v, f in result]
@@ -387,6 +413,7 @@ def convex_parts(
     if not mesh_path.exists():
         raise MeshInputError(mesh_path, "mesh file does not exist")
     mesh_hash = sha256_file(mesh_path)
+    config = config.for_mesh(watertight_file(mesh_path))
     out = cache_path(mesh_path)
     header = config.header(mesh_hash)
     if _has_header(out, header):
@@ -410,7 +437,23 @@ def convex_parts(
 def decomposition_ply(mesh_path: Path, config: DecompositionConfig = DEFAULT_DECOMPOSITION) -> bytes:
     """CoACD on ``mesh_path`` now (no cache): the PLY bytes ``convex_parts`` caches, header included."""
     mesh_path = Path(mesh_path)
+    config = config.for_mesh(watertight_file(mesh_path))
     return _decomposition_bytes(mesh_path, config, config.header(sha256_file(mesh_path)))
+
+
+def watertight_file(mesh_path: Path) -> bool:
+    """Whether the mesh file is watertight (``for_mesh``), read once per file version in a process."""
+    stat = Path(mesh_path).stat()
+    return _watertight_file_version(str(Path(mesh_path).resolve()), stat.st_mtime_ns, stat.st_size, stat.st_ino)
+
+
+@lru_cache(maxsize=256)
+def _watertight_file_version(path: str, mtime_ns: int, size: int, inode: int) -> bool:
+    try:
+        mesh = trimesh.load(path, force="mesh", process=True)
+    except Exception:  # unreadable: the decomposition's own load reports it
+        return False
+    return bool(isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) and mesh.is_watertight)
 
 
 def _decomposition_bytes(mesh_path: Path, config: DecompositionConfig, header: str) -> bytes:
@@ -435,4 +478,4 @@ def _hulls_ply(hulls: list[trimesh.Trimesh], header: str) -> bytes:
 __all__ = ["CATEGORY_DECOMPOSITIONS", "DEFAULT_DECOMPOSITION", "FAST_CATEGORIES", "FAST_DECOMPOSITION",
            "LEGACY_DECOMPOSITION", "MAX_SEPARATE_PARTS", "TEAPOT_DECOMPOSITION", "DecompositionConfig", "cache_path",
            "collision_cache_dir", "content_cache_path", "convex_parts", "decompose", "decomposition_ply",
-           "default_decomposition", "nearly_convex", "separate_parts", "simplified"]
+           "default_decomposition", "nearly_convex", "separate_parts", "simplified", "watertight_file"]
