@@ -146,3 +146,34 @@ def test_a_knife_pressed_on_the_food_is_not_held_for_the_whole_settling(recorded
     assert earlier.success is now.success is True
     extra = PlanConfig().max_extra_settle_steps
     assert earlier.steps - now.steps == extra
+
+
+def test_remembered_ik_answers_as_pinocchio_does(tmp_path: Path):
+    """``ArmPlanner._clik`` remembers pinocchio's IK by its inputs: the first answer and the remembered
+    one are pinocchio's own, bit for bit, and a caller changing its copy changes nothing remembered."""
+    from affordgen_ops.experts.planning import ArmPlanner
+    from affordgen_ops.sim import make_env
+    from affordgen_ops.sim.scene import REST_QPOS
+
+    env = make_env("mug-hang", fixture_asset("mug", tmp_path, FAST_DECOMPOSITION), render_backend="none")
+    try:
+        env.reset(seed=0)
+        planner = ArmPlanner(env)
+        model, link = planner.planner.pinocchio_model, planner.planner.move_group_link_id
+        rng = np.random.default_rng(0)
+        lo, hi = planner.limits[:, 0], planner.limits[:, 1]
+        converged = 0
+        for _ in range(20):
+            target = planner.fk(lo + rng.uniform(size=7) * (hi - lo))
+            target[:3, 3] += rng.normal(0.0, 0.05, 3)  # some reachable, some not
+            goal = planner._goal_wrt_base(pose7(target))
+            q0 = planner.planner.pad_qpos(np.asarray(REST_QPOS, dtype=float))
+            q, ok, _ = model.compute_IK_CLIK(link, goal, q0)
+            first = planner._clik(goal, q0)
+            first[0][:] = 0.0  # the caller's copy
+            again = planner._clik(goal, q0)
+            assert np.array_equal(again[0], np.asarray(q, dtype=float)) and again[1] == bool(ok)
+            converged += again[1]
+        assert 0 < converged < 20
+    finally:
+        env.close()

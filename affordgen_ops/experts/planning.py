@@ -50,6 +50,8 @@ DEFAULT_PLANNING = PlanningConfig()
 EXPERT_PLANNING = PlanningConfig(check_arm_links=True)
 #: Links whose surfaces must stay out of a grasped object (the hand and fingers are meant to touch it).
 ARM_LINKS = tuple(f"panda_link{i}" for i in range(8))
+#: IK answers an ``ArmPlanner`` remembers (``_clik``): a few seconds of replanning's questions, a few MB
+CLIK_MEMO_SIZE = 16384
 #: Configurations of a checked joint path tested together (``ArmPlanner._path_in_collision``; the held
 #: object's batched check too, where it bounds the stacked points' memory)
 COLLISION_BATCH = 16
@@ -200,6 +202,7 @@ class ArmPlanner:
         self._arm_points: list | None = None  # built on first use (check_arm_links)
         self.log: list[tuple[str, int, float]] = []  #: (method, steps, largest joint change) per planned move
         self.last_method = ""
+        self._clik_memo: dict[tuple[bytes, bytes], tuple[np.ndarray, bool]] = {}
 
     def set_speed(self, scale: float) -> None:
         """Scale the joint velocity and acceleration limits (slower while carrying: less slip)."""
@@ -366,13 +369,10 @@ class ArmPlanner:
         ``target7``: ``pose7(target)`` when the caller has it (``pose7s`` of a whole path)."""
         target7 = pose7(target) if target7 is None else target7
         goal = self._goal_wrt_base(target7)
-        model = self.planner.pinocchio_model
-        idx = self.planner.move_group_link_id
         start = self.planner.pad_qpos(np.array(seed_qpos, dtype=float))
         best: tuple[float, np.ndarray] | None = None
         for q0 in self._ik_starts(start, target7):
-            q, ok, _ = model.compute_IK_CLIK(idx, goal, q0)
-            q = np.asarray(q, dtype=float)
+            q, ok = self._clik(goal, q0)
             arm = q[self.arm_idx]
             if not ok or np.any(arm < self.limits[:, 0] - 1e-4) or np.any(arm > self.limits[:, 1] + 1e-4):
                 continue
@@ -384,6 +384,23 @@ class ArmPlanner:
             if q0 is start:
                 break
         return None if best is None else best[1]
+
+    def _clik(self, goal: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Pinocchio's closed-loop IK from ``q0`` to ``goal`` (wrt the base): (full qpos, converged).
+
+        A pure function of its inputs, remembered (the last ``CLIK_MEMO_SIZE``), because planning asks it the
+        same questions again: ``feasible_chain`` tries each of its seeds with the same seeded restarts (an
+        unreachable grasp waypoint cost 7 x 25 CLIK runs, 0.1-0.2 s an attempt on the mug tasks), and a
+        regrasp or another Cartesian method re-solves the same poses from the same configurations."""
+        key = (goal.tobytes(), q0.tobytes())
+        answer = self._clik_memo.get(key)
+        if answer is None:
+            q, ok, _ = self.planner.pinocchio_model.compute_IK_CLIK(self.planner.move_group_link_id, goal, q0)
+            answer = (np.asarray(q, dtype=float), bool(ok))
+            if len(self._clik_memo) >= CLIK_MEMO_SIZE:
+                del self._clik_memo[next(iter(self._clik_memo))]  # the oldest question
+            self._clik_memo[key] = answer
+        return answer[0].copy(), answer[1]
 
     def _ik_starts(self, start: np.ndarray, target7: np.ndarray):
         """``start``, then ``config.ik_attempts`` random restarts drawn from a generator seeded by the target
