@@ -227,8 +227,14 @@ def _split_hulls(path: Path) -> list[trimesh.Trimesh]:
     Parsed once per file version in a process (``_parsed_hulls``): every episode's scene loads its object
     again, and parsing and splitting a mug's PLY took 50 ms of an episode's 1-2 s. The hulls are shared, so
     a caller that transforms them copies them first (as ``baselines.meshes`` does)."""
+    return list(_parsed_hulls(*_file_version(path)))
+
+
+def _file_version(path: Path) -> tuple[str, int, int, int]:
+    """(resolved path, mtime_ns, size, inode): the key of a per-process cache of what a file holds (an atomic
+    rewrite is a new inode)."""
     stat = Path(path).stat()
-    return list(_parsed_hulls(str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size, stat.st_ino))
+    return str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size, stat.st_ino
 
 
 @lru_cache(maxsize=32)
@@ -443,8 +449,7 @@ def decomposition_ply(mesh_path: Path, config: DecompositionConfig = DEFAULT_DEC
 
 def watertight_file(mesh_path: Path) -> bool:
     """Whether the mesh file is watertight (``for_mesh``), read once per file version in a process."""
-    stat = Path(mesh_path).stat()
-    return _watertight_file_version(str(Path(mesh_path).resolve()), stat.st_mtime_ns, stat.st_size, stat.st_ino)
+    return _watertight_file_version(*_file_version(mesh_path))
 
 
 @lru_cache(maxsize=256)
