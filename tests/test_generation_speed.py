@@ -177,3 +177,39 @@ def test_remembered_ik_answers_as_pinocchio_does(tmp_path: Path):
         assert 0 < converged < 20
     finally:
         env.close()
+
+
+@pytest.mark.sim
+def test_an_unreachable_first_pose_fails_before_the_cartesian_paths(recorded_source, tmp_path: Path):
+    """``transition_into`` gives up on a first pose that ``feasible_chain``'s seeds find no collision-free
+    IK for (the hand in the table) before trying any Cartesian path, with ``feasible_chain``'s own error;
+    asking whether a pose is reachable leaves the planner's random draws where they were."""
+    from affordgen_ops.experts.planning import table_points
+    from affordgen_ops.trajectories.generate import GenerationSession, demos_of
+    from affordgen_ops.trajectories.plan import IK, PlanConfig, PlanError
+
+    mug = fixture_asset("mug", tmp_path / "fixture", FAST_DECOMPOSITION)
+    with GenerationSession("mug-hang", demos_of(recorded_source("mug-hang"))) as session:
+        session.use(mug)
+        planner = session.episode_planner(PlanConfig())
+        planner.planner.set_obstacles(table_points())
+        rest = planner.rest_qpos
+        reachable = planner.fk(rest)
+        reachable[:3, 3] += [0.05, 0.0, -0.05]
+        in_table = reachable.copy()
+        in_table[2, 3] = -0.02
+        draws = planner.rng.get_state()[1].copy()
+        assert planner._reachable(reachable, rest) and not planner._reachable(in_table, rest)
+        assert np.array_equal(planner.rng.get_state()[1], draws)
+
+        planning = planner.timings["transition_s"]
+        with pytest.raises(PlanError) as failed:
+            planner.transition_into("grasp", rest, in_table[None], carrying=False)
+        assert planner.timings["transition_s"] == planning  # no Cartesian path was tried
+        with pytest.raises(PlanError) as chained:
+            planner.feasible_chain("grasp", in_table[None], rest)
+        assert failed.value.reason == chained.value.reason == IK and str(failed.value) == str(chained.value)
+
+        path, method, arms, _ = planner.transition_into("grasp", rest, reachable[None], carrying=False)
+        assert method in ("screw", "slerp") and len(path) > 1
+        assert np.allclose(planner.fk(planner.full_qpos(arms[0], rest)), reachable, atol=1e-3)

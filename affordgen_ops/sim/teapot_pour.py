@@ -69,7 +69,7 @@ class PourEnv(AffordGenEnv):
     def _after_control_step(self) -> None:
         obj = self.objects[0]._objs[0]
         body = obj.find_component_by_type(physx.PhysxRigidDynamicComponent)
-        self.liquid.step(self.object_matrix(), np.asarray(body.linear_velocity), np.asarray(body.angular_velocity))
+        self.liquid.step(self.object_matrix(), body)
 
     def physical_verdict(self) -> Verdict:
         positions = self.liquid.positions()[: self.liquid.released]

@@ -174,23 +174,27 @@ class Liquid:
             self.bodies[k].set_linear_velocity(np.zeros(3, dtype=np.float32))
             self.bodies[k].set_angular_velocity(np.zeros(3, dtype=np.float32))
 
-    def step(self, vessel_pose: np.ndarray, vessel_velocity: np.ndarray, vessel_angular: np.ndarray) -> None:
-        """One control step: release the next sphere if the vessel spills, park the rest, stop the fallen."""
+    def step(self, vessel_pose: np.ndarray, vessel_body) -> None:
+        """One control step: release the next sphere if the vessel spills, park the rest, stop the fallen.
+        ``vessel_body``: the vessel's PhysX body, whose velocity a released sphere leaves with (read only
+        then: every step's read was a tenth of a pour step's cost)."""
         import sapien
 
         if self.geometry is None:
             return
         m = np.asarray(vessel_pose, dtype=float)
-        due = int(np.ceil(sunk_share(self.geometry, m) * len(self.bodies) - 1e-9))
-        if self.released < due:
-            outlet = lowest_outlet(self.geometry, m)
-            body = self.bodies[self.released]
-            body.entity.pose = sapien.Pose(p=(outlet - [0.0, 0.0, self.spec.radius_m + 0.002]).astype(np.float32))
-            velocity = np.asarray(vessel_velocity) + np.cross(vessel_angular, outlet - m[:3, 3])
-            body.disable_gravity = False
-            body.set_linear_velocity(velocity.astype(np.float32))
-            self.released += 1
-        self.follow(m)
+        if self.released < len(self.bodies):
+            due = int(np.ceil(sunk_share(self.geometry, m) * len(self.bodies) - 1e-9))
+            if self.released < due:
+                outlet = lowest_outlet(self.geometry, m)
+                body = self.bodies[self.released]
+                body.entity.pose = sapien.Pose(p=(outlet - [0.0, 0.0, self.spec.radius_m + 0.002]).astype(np.float32))
+                velocity = (np.asarray(vessel_body.linear_velocity)
+                            + np.cross(np.asarray(vessel_body.angular_velocity), outlet - m[:3, 3]))
+                body.disable_gravity = False
+                body.set_linear_velocity(velocity.astype(np.float32))
+                self.released += 1
+            self.follow(m)
         for k in range(self.released):
             if k not in self.stopped and self.bodies[k].entity.pose.p[2] < FLOOR_Z_M:
                 self.bodies[k].disable_gravity = True

@@ -52,6 +52,8 @@ IK, PLANNING, TASK = "ik", "planning", "task"
 FAILURE_REASONS = (IK, PLANNING, TASK)
 
 SEGMENTS = ("transition_0", "grasp", "transition_1", "skill")
+#: Two arm configurations closer than this in every joint (rad) are taken for one IK branch.
+BRANCH_TOLERANCE_RAD = 1e-2
 
 #: The Franka Panda's joint velocity (rad/s) and acceleration (rad/s^2) limits (Franka's datasheet).
 PANDA_VELOCITY_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
@@ -343,10 +345,7 @@ class EpisodePlanner:
         configuration nearest ``near_q``; other IK branches (seeded random restarts) when that one runs
         into a joint limit or a jump part-way. Returns the path (N, 7) and its first full qpos."""
         p = self.planner
-        near_q = np.asarray(near_q, dtype=float)
-        lo, hi = p.limits[:, 0], p.limits[:, 1]
-        seeds = [near_q] + [self.full_qpos(lo + self.rng.uniform(size=len(lo)) * (hi - lo), near_q)
-                            for _ in range(self.config.ik_branches)]
+        seeds = self._branch_seeds(near_q)
         first_error: PlanError | None = None
         tried: list[np.ndarray] = []
         for seed in seeds:
@@ -356,7 +355,7 @@ class EpisodePlanner:
             if q0 is None:
                 continue
             arm0 = np.asarray(q0, dtype=float)[self.arm_idx]
-            if any(np.abs(arm0 - t).max() < 1e-2 for t in tried):
+            if any(np.abs(arm0 - t).max() < BRANCH_TOLERANCE_RAD for t in tried):
                 continue
             tried.append(arm0)
             try:
@@ -366,8 +365,33 @@ class EpisodePlanner:
                 first_error = first_error or exc
         if first_error is not None:
             raise first_error
-        raise PlanError(IK, f"no collision-free IK solution for the first {name} waypoint at "
-                            f"{np.round(targets[0][:3, 3], 3).tolist()}")
+        raise self._unreachable(name, targets)
+
+    def _branch_seeds(self, near_q: np.ndarray, peek: bool = False) -> list[np.ndarray]:
+        """``near_q`` and ``config.ik_branches`` random restarts drawn from ``self.rng``; ``peek``: without
+        advancing it (the seeds ``feasible_chain`` will draw next)."""
+        near_q = np.asarray(near_q, dtype=float)
+        lo, hi = self.planner.limits[:, 0], self.planner.limits[:, 1]
+        state = self.rng.get_state() if peek else None
+        seeds = [near_q] + [self.full_qpos(lo + self.rng.uniform(size=len(lo)) * (hi - lo), near_q)
+                            for _ in range(self.config.ik_branches)]
+        if state is not None:
+            self.rng.set_state(state)
+        return seeds
+
+    def _reachable(self, target: np.ndarray, near_q: np.ndarray) -> bool:
+        """Whether ``feasible_chain``'s seeds find a collision-free IK solution at ``target``."""
+        start = time.perf_counter()
+        try:
+            return any(self.planner.ik(target, seed, use_env=True) is not None
+                       for seed in self._branch_seeds(near_q, peek=True))
+        finally:
+            self.timings["ik_s"] += time.perf_counter() - start
+
+    @staticmethod
+    def _unreachable(name: str, targets: np.ndarray) -> PlanError:
+        return PlanError(IK, f"no collision-free IK solution for the first {name} waypoint at "
+                             f"{np.round(targets[0][:3, 3], 3).tolist()}")
 
     # ------------------------------------------------------------------ transitions
     def transition(self, start_q: np.ndarray, goal_q: np.ndarray, carrying: bool,
@@ -434,26 +458,44 @@ class EpisodePlanner:
                         + (" with the object in hand" if carrying else ""))
 
     def transition_into(self, name: str, start_q: np.ndarray, targets: np.ndarray, carrying: bool,
-                        cartesian_only: bool = False,
+                        cartesian: bool = True, joint_space: bool = True,
                         optional_from: int | None = None) -> tuple[np.ndarray, str, np.ndarray, np.ndarray]:
         """A transition from ``start_q`` into a replayed segment and the segment's joint path.
 
         A Cartesian path to the segment's first pose is taken when the segment can be followed from where
-        it arrives; otherwise the segment's start configuration is chosen first (``feasible_chain``) and the
-        transition planned to it. Returns (transition path, method, segment joint path, segment start qpos).
+        it arrives; otherwise (``joint_space``) the segment's start configuration is chosen first
+        (``feasible_chain``) and the transition planned to it. ``cartesian`` False skips the Cartesian
+        paths: the caller has tried them from ``start_q`` already, and they are deterministic, so they
+        would fail again. Returns (transition path, method, segment joint path, segment start qpos).
+
+        An arrival within ``BRANCH_TOLERANCE_RAD`` of one the segment could not be followed from is not
+        followed again (``feasible_chain``'s rule for its seeds): it starts the same chain of IK solutions,
+        which fails where the first did (a pour's tilt, 120 IK solves in, at a wrist limit: every Cartesian
+        method arrives in the same branch).
+
+        A first pose that ``feasible_chain``'s seeds find no collision-free IK solution for fails at once,
+        before the Cartesian paths: a grasp slid along a handle into the table has no way in, and finding
+        that out by failing every Cartesian path first cost a tenth of a mug attempt. (Measured on the mug
+        tasks, every such pose failed the Cartesian paths too.)
         """
+        if cartesian and joint_space and not self._reachable(targets[0], start_q):
+            raise self._unreachable(name, targets)  # what the Cartesian paths and ``feasible_chain`` would find
         start = time.perf_counter()
+        failed: list[np.ndarray] = []  # where the segment could not be followed from
         try:
-            for path, method in self.cartesian_paths(start_q, targets[0]):
+            for path, method in self.cartesian_paths(start_q, targets[0]) if cartesian else ():
+                if any(np.abs(path[-1] - arm).max() < BRANCH_TOLERANCE_RAD for arm in failed):
+                    continue  # the same IK branch as an arrival the segment failed from
                 q_end = self.full_qpos(path[-1], start_q)
                 try:
                     arms, _ = self.ik_chain(name, targets, q_end, optional_from)
                 except PlanError:
+                    failed.append(np.asarray(path[-1], dtype=float))
                     continue
                 return path, method, arms, q_end
         finally:
             self.timings["transition_s"] += time.perf_counter() - start
-        if cartesian_only:
+        if not joint_space:
             raise PlanError(PLANNING, f"no Cartesian transition into the {name} segment")
         arms, q0 = self.feasible_chain(name, targets, start_q, optional_from)
         path, method = self.transition(start_q, q0, carrying, cartesian=False)
@@ -612,17 +654,17 @@ class EpisodePlanner:
                     raise PlanError(IK, "no collision-free IK to lift the object")
                 lift, _ = self.transition(q, goal, carrying=True)
             q = self.full_qpos(lift[-1], q)
-            # every turn by a calm Cartesian path first, then by joint-space planning
+            # every turn by a calm Cartesian path first, then (its Cartesian paths tried) by joint-space planning
             first_error: PlanError | None = None
             turns = self.turns(ep, self.fk(q), ee_in_object)
-            for cartesian_only, turn in [(True, t) for t in turns] + [(False, t) for t in turns]:
+            for joint_space, turn in [(False, t) for t in turns] + [(True, t) for t in turns]:
                 targets = self.skill_targets(ep, turn, ee_in_object)
                 try:
                     path, method, arms, q_skill = self.transition_into(
-                        "skill", q, targets, carrying=True, cartesian_only=cartesian_only,
+                        "skill", q, targets, carrying=True, cartesian=not joint_space, joint_space=joint_space,
                         optional_from=ep.source.release_index)
                 except PlanError as exc:
-                    if not cartesian_only:
+                    if joint_space:
                         first_error = first_error or exc
                     continue
                 break
