@@ -123,8 +123,8 @@ class Recorder:
         after the other), without its one full pass per pair."""
         if not self.fast:
             return [self._force(a, b) for a, b in self.pairs]
+        total = np.zeros((len(self.pairs), 3))
         wanted = self._wanted
-        rows, signs, impulses = [], [], []
         for contact in self.u.scene.px.get_contacts():
             hits = wanted.get(tuple(contact.bodies))
             if hits:
@@ -135,12 +135,7 @@ class Recorder:
                 for point in points[1:]:
                     impulse = impulse + point.impulse
                 for k, sign in hits:
-                    rows.append(k)
-                    signs.append(sign)
-                    impulses.append(impulse)
-        total = np.zeros((len(self.pairs), 3))
-        if rows:  # added to each pair's total in the contacts' order (``np.add.at`` is unbuffered)
-            np.add.at(total, rows, np.asarray(signs)[:, None] * np.asarray(impulses, dtype=np.float64))
+                    total[k] += sign * impulse
         return (np.linalg.norm(total, axis=1) / self.u.scene.px.timestep).tolist()
 
     def _force(self, a, b) -> float:
