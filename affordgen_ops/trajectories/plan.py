@@ -470,8 +470,8 @@ class EpisodePlanner:
 
         An arrival within ``BRANCH_TOLERANCE_RAD`` of one the segment could not be followed from is not
         followed again (``feasible_chain``'s rule for its seeds): it starts the same chain of IK solutions,
-        which fails where the first did (a pour's tilt, 120 IK solves in, at a wrist limit: every Cartesian
-        method arrives in the same branch).
+        which fails where the first did (a mug's pour tilt, 120 IK solves in: the screw motion and the
+        interpolation arrive within it of each other).
 
         A first pose that ``feasible_chain``'s seeds find no collision-free IK solution for fails at once,
         before the Cartesian paths: a grasp slid along a handle into the table has no way in, and finding
