@@ -177,7 +177,7 @@ class Liquid:
     def step(self, vessel_pose: np.ndarray, vessel_body) -> None:
         """One control step: release the next sphere if the vessel spills, park the rest, stop the fallen.
         ``vessel_body``: the vessel's PhysX body, whose velocity a released sphere leaves with (read only
-        then: every step's read was a tenth of a pour step's cost)."""
+        then, not every step)."""
         import sapien
 
         if self.geometry is None:
